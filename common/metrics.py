@@ -1,0 +1,90 @@
+"""The per-run episode file and the paper's three metrics computed from it.
+
+Every finished episode is one row of runs/<run_name>/episodes.csv, flushed at once so a stopped run
+keeps what it logged: episode, global_step, return (raw environment return), length, and for PRM
+runs shaped_return (what the student was trained on, never a score).
+"""
+
+import csv
+import json
+import os
+
+import numpy as np
+
+EPISODE_FILE = "episodes.csv"
+SUMMARY_FILE = "summary.json"
+EPISODE_COLUMNS = ["episode", "global_step", "return", "length"]
+
+
+class EpisodeLog:
+    """Appends one row per finished episode to the run's episodes.csv."""
+
+    def __init__(self, run_dir: str, extra_columns=()):
+        os.makedirs(run_dir, exist_ok=True)
+        self.columns = EPISODE_COLUMNS + list(extra_columns)
+        self.file = open(os.path.join(run_dir, EPISODE_FILE), "w", newline="")
+        self.writer = csv.writer(self.file)
+        self.writer.writerow(self.columns)
+        self.returns = []
+
+    def add(self, global_step: int, raw_return: float, length: int, *extra):
+        self.returns.append(raw_return)
+        self.writer.writerow([len(self.returns), global_step, f"{raw_return:.4f}", length, *(f"{x:.4f}" for x in extra)])
+        self.file.flush()
+
+    def recent_mean(self, n: int = 100) -> float:
+        return float(np.mean(self.returns[-n:])) if self.returns else float("nan")
+
+    def close(self):
+        self.file.close()
+
+
+def read_episodes(run_dir: str) -> dict:
+    """Columns of a run's episodes.csv as numpy arrays."""
+    with open(os.path.join(run_dir, EPISODE_FILE), newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns = rows[0].keys() if rows else EPISODE_COLUMNS
+    return {c: np.array([float(r[c]) for r in rows]) for c in columns}
+
+
+def write_summary(run_dir: str, summary: dict):
+    """summary.json marks a run as finished; written last, atomically."""
+    tmp = os.path.join(run_dir, SUMMARY_FILE + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(summary, f, indent=2)
+    os.replace(tmp, os.path.join(run_dir, SUMMARY_FILE))
+
+
+def moving_average(returns: np.ndarray, window: int = 100) -> np.ndarray:
+    """Mean of the last `window` returns at each episode, from the first full window on."""
+    if len(returns) < window:
+        return np.array([])
+    cumsum = np.cumsum(np.insert(np.asarray(returns, float), 0, 0.0))
+    return (cumsum[window:] - cumsum[:-window]) / window
+
+
+def episodes_to_solve(returns: np.ndarray, threshold: float = 200.0, window: int = 100):
+    """(episode, solved): the first episode (1-based) whose `window`-episode moving average reaches
+    threshold; a run that never does is censored: (number of episodes it ran, False), shown as '>N'."""
+    ma = moving_average(returns, window)
+    hits = np.flatnonzero(ma >= threshold)
+    if len(hits):
+        return int(hits[0]) + window, True
+    return len(returns), False
+
+
+def final_average(returns: np.ndarray, last: int = 100) -> float:
+    """Metric 2: mean raw return of the last `last` episodes (all of them if the run had fewer)."""
+    return float(np.mean(returns[-last:])) if len(returns) else float("nan")
+
+
+def stability(returns: np.ndarray, window: int = 100) -> float:
+    """Metric 3: std of the `window`-episode moving average over the second half of the run's episodes.
+
+    The first half is left out because there the moving average climbs from random-policy returns, so
+    its spread would measure learning speed, not stability. NaN when no full window ends in that half.
+    """
+    ma = moving_average(returns, window)  # ma[k] ends at episode k + window
+    ends = np.arange(len(ma)) + window
+    second_half = ma[ends > len(returns) / 2]
+    return float(np.std(second_half)) if len(second_half) else float("nan")

@@ -1,0 +1,51 @@
+"""The teacher: a frozen Q-network that PRM reads regret from, and its file format.
+
+Written by train_teacher.py, read by ppo_prm.py. The file carries what a loader must check before it
+trusts the Q-values: env id, observation and action sizes, hidden sizes, plus how it was made (training
+steps, seed, evaluation, command, code version).
+"""
+
+import torch
+import torch.nn as nn
+
+from common.checkpoint import check_env_match, load_checkpoint, save_checkpoint
+from common.cli import UserError
+from common.networks import mlp
+
+DEFAULT_TEACHER = "teachers/LunarLander-v3.pt"
+REQUIRED_META = ("env_id", "obs_dim", "n_actions", "hidden_sizes", "total_timesteps", "seed")
+
+
+class QNetwork(nn.Module):
+    """Observation -> one Q-value per discrete action (a ReLU MLP, as DQN uses)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden_sizes=(256, 256)):
+        super().__init__()
+        self.net = mlp(obs_dim, hidden_sizes, n_actions, activation=nn.ReLU)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+def save_teacher(path: str, q_network: QNetwork, meta: dict):
+    missing = [k for k in REQUIRED_META if k not in meta]
+    assert not missing, f"teacher metadata lacks {missing}"
+    save_checkpoint(path, "teacher", meta, q_network.state_dict())
+
+
+def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None):
+    """(frozen QNetwork in eval mode, metadata); UserError in one line if the file does not fit."""
+    payload = load_checkpoint(path, "teacher")
+    meta = payload["meta"]
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise UserError(f"{path} is a teacher file without {', '.join(missing)}")
+    if env_id is not None:
+        check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
+    q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
+    try:
+        q_network.load_state_dict(payload["state_dict"])
+    except (RuntimeError, KeyError) as e:
+        raise UserError(f"{path}: weights do not fit its own metadata ({str(e).splitlines()[0][:120]})")
+    q_network.eval().requires_grad_(False)
+    return q_network, meta

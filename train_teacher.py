@@ -1,0 +1,257 @@
+"""Teacher: DQN that trains the frozen Q-network PRM reads its regret from.
+
+The paper's teacher is "a 75% win-rate policy trained for 500K steps" with no Q-network given; here it is
+a DQN (replay buffer, target network, linear epsilon schedule, Huber loss, gradient clipping), with
+rl-zoo's tuned LunarLander hyperparameters. During training the greedy policy is validated every
+--eval-interval steps and the best one is kept (DQN's last network is often not its best); at the end
+that one is tested on 100 episodes whose seeds are disjoint from training and validation, and saved
+with the result.
+
+    python train_teacher.py --save-path teachers/LunarLander-v3.pt      # how the shipped teacher was made
+    python train_teacher.py --evaluate teachers/LunarLander-v3.pt       # test a teacher file alone
+"""
+
+import copy
+import json
+import os
+import random
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+from common.checkpoint import provenance
+from common.cli import UserError, exit_with_error
+from common.env import final_observations, finished_episodes, make_vector_env
+from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
+from common.metrics import EpisodeLog, write_summary
+from common.networks import NumpyMLP
+from common.teacher import QNetwork, load_teacher, save_teacher
+
+# Validation episodes choose the best network; their seeds differ from training's and from the test's.
+VALIDATION_SEED_OFFSET = 2_000_000
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 1
+    """seed of the run (python, numpy, torch and the env)"""
+    threads: int = 1
+    """torch threads of this process"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    save_path: str | None = None
+    """where the teacher goes (a JSON with its evaluation is written beside it); default runs/{run_name}/teacher.pt"""
+    evaluate: str | None = None
+    """evaluate this teacher file on --test-episodes episodes and exit, no training"""
+    progress_interval: float = 10.0
+    """seconds between two progress lines on stdout"""
+
+    # Algorithm: rl-zoo's tuned DQN for LunarLander
+    env_id: str = "LunarLander-v3"
+    """the id of the Gymnasium environment (discrete actions)"""
+    total_timesteps: int = 500_000
+    """total environment steps (the paper's teacher budget)"""
+    learning_rate: float = 6.3e-4
+    """learning rate of the Adam optimizer"""
+    buffer_size: int = 50_000
+    """replay buffer capacity (transitions)"""
+    gamma: float = 0.99
+    """discount factor"""
+    target_network_frequency: int = 250
+    """environment steps between two copies of the online network into the target network"""
+    batch_size: int = 128
+    """transitions per gradient step"""
+    start_e: float = 1.0
+    """exploration epsilon at the start"""
+    end_e: float = 0.1
+    """exploration epsilon at the end of the schedule"""
+    exploration_fraction: float = 0.12
+    """fraction of total_timesteps over which epsilon decays linearly from start_e to end_e"""
+    learning_starts: int = 1_000
+    """environment steps of random actions before learning starts"""
+    train_frequency: int = 4
+    """environment steps between two training phases"""
+    gradient_steps: int = 1
+    """gradient steps per training phase (rl-zoo does 4 here: 1 per env step, ~17 min on this CPU; 1 keeps it ~5)"""
+    max_grad_norm: float = 10.0
+    """maximum global norm of the gradient (SB3's DQN default)"""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layer widths of the Q-network"""
+
+    # Choosing and testing the teacher
+    eval_interval: int = 10_000
+    """environment steps between two validations of the greedy policy (the best is kept)"""
+    eval_episodes: int = 10
+    """episodes per validation"""
+    test_episodes: int = 100
+    """episodes of the final test (seeds disjoint from training and validation)"""
+
+
+def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> float:
+    return max(end_e, start_e + (end_e - start_e) * t / duration) if duration > 0 else end_e
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions in numpy arrays; next_obs is the true next observation."""
+
+    def __init__(self, capacity: int, obs_dim: int):
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.actions = np.zeros(capacity, np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminated = np.zeros(capacity, np.float32)
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(self, obs, next_obs, actions, rewards, terminated):
+        for i in range(len(obs)):
+            self.obs[self.pos], self.next_obs[self.pos] = obs[i], next_obs[i]
+            self.actions[self.pos], self.rewards[self.pos], self.terminated[self.pos] = actions[i], rewards[i], terminated[i]
+            self.pos = (self.pos + 1) % self.capacity
+            self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator):
+        idx = rng.integers(0, self.size, batch_size)
+        return tuple(torch.from_numpy(a[idx]) for a in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated))
+
+
+def greedy(q_network: nn.Module):
+    """Greedy action of q_network for one observation batch, for evaluate_policy."""
+    return lambda obs: q_network(obs).argmax(-1).item()
+
+
+def check_args(args: Args):
+    if args.total_timesteps <= 0 or args.batch_size <= 0 or args.buffer_size <= 0:
+        raise UserError("--total-timesteps, --batch-size and --buffer-size must be positive")
+    if args.train_frequency <= 0 or args.gradient_steps <= 0 or args.target_network_frequency <= 0:
+        raise UserError("--train-frequency, --gradient-steps and --target-network-frequency must be positive")
+    if not (0 <= args.end_e <= 1 and 0 <= args.start_e <= 1 and 0 <= args.exploration_fraction <= 1):
+        raise UserError("--start-e, --end-e and --exploration-fraction must be in [0, 1]")
+    if args.eval_episodes <= 0 or args.test_episodes <= 0 or args.eval_interval <= 0:
+        raise UserError("--eval-interval, --eval-episodes and --test-episodes must be positive")
+
+
+def evaluate_file(path: str, episodes: int):
+    q_network, meta = load_teacher(path)
+    returns, _ = evaluate_policy(greedy(q_network), meta["env_id"], episodes, EVAL_SEED_OFFSET)
+    result = summarize_returns(returns)
+    print(json.dumps({"teacher": path, "env_id": meta["env_id"], **result}))
+    return result
+
+
+def main(args: Args):
+    run_name = args.run_name or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_dir = os.path.join(args.runs_dir, run_name)
+    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this run
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    envs = make_vector_env(args.env_id, 1)
+    obs_dim, n_actions = int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)
+
+    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    episode_log = EpisodeLog(run_dir)
+
+    q_network = QNetwork(obs_dim, n_actions, args.hidden_sizes)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
+    target_network = copy.deepcopy(q_network).requires_grad_(False)
+    acting_q = NumpyMLP(q_network.net)  # numpy view of the online network's weights, for acting per step
+    buffer = ReplayBuffer(args.buffer_size, obs_dim)
+    rng = np.random.default_rng(args.seed)
+    best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
+
+    obs, _ = envs.reset(seed=args.seed)
+    envs.action_space.seed(args.seed)
+    start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
+    try:
+        for global_step in range(1, args.total_timesteps + 1):
+            epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps), global_step)
+            if global_step <= args.learning_starts or rng.random() < epsilon:
+                actions = envs.action_space.sample()
+            else:
+                actions = acting_q(obs).argmax(-1)
+            next_obs, rewards, terminated, truncated, info = envs.step(actions)
+            # bootstrap past a truncation: store the true final observation and "not terminated"
+            buffer.add(obs, final_observations(info, next_obs), actions, rewards, terminated)
+            for _, raw_return, length in finished_episodes(info):
+                episode_log.add(global_step, raw_return, length)
+                writer.add_scalar("charts/episodic_return", raw_return, global_step)
+                writer.add_scalar("charts/episodic_length", length, global_step)
+                writer.add_scalar("charts/epsilon", epsilon, global_step)
+            obs = next_obs
+
+            if global_step > args.learning_starts and global_step % args.train_frequency == 0:
+                for _ in range(args.gradient_steps):
+                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
+                    with torch.no_grad():
+                        target = b_rewards + args.gamma * target_network(b_next_obs).max(-1).values * (1.0 - b_terminated)
+                    q_taken = q_network(b_obs).gather(1, b_actions.unsqueeze(1)).squeeze(1)
+                    td_loss = F.smooth_l1_loss(q_taken, target)
+                    optimizer.zero_grad()
+                    td_loss.backward()
+                    nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm, foreach=True)
+                    optimizer.step()
+                if global_step % 1000 == 0:
+                    writer.add_scalar("losses/td_loss", td_loss.item(), global_step)
+                    writer.add_scalar("losses/q_values", q_taken.mean().item(), global_step)
+                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+            if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
+                returns, _ = evaluate_policy(greedy(q_network), args.env_id, args.eval_episodes, VALIDATION_SEED_OFFSET)
+                writer.add_scalar("eval/mean_return", returns.mean(), global_step)
+                if returns.mean() > best["mean_return"]:
+                    best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": global_step}
+            if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
+                last_print = time.time()
+                print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
+                      f"| episodes {len(episode_log.returns):>5} | mean raw return (last 100) {episode_log.recent_mean():8.1f} "
+                      f"| best validation {best['mean_return']:7.1f} at {best['global_step']}", flush=True)
+    finally:  # a stopped run keeps what it logged
+        writer.close()
+        episode_log.close()
+        envs.close()
+
+    train_seconds = time.time() - start_time
+    q_network.load_state_dict(best["state_dict"])
+    returns, _ = evaluate_policy(greedy(q_network), args.env_id, args.test_episodes, EVAL_SEED_OFFSET)
+    evaluation = {**summarize_returns(returns), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
+                  "chosen_at_step": best["global_step"], "validation_mean_return": best["mean_return"]}
+    meta = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes),
+                total_timesteps=args.total_timesteps, seed=args.seed, evaluation=evaluation,
+                train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds), **made_by)
+    save_teacher(save_path, q_network, meta)
+    with open(os.path.splitext(save_path)[0] + ".json", "w") as f:
+        json.dump(meta, f, indent=2)
+    write_summary(run_dir, dict(args=vars(args), teacher=save_path, **meta))
+    print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
+          f"+- {evaluation['std_return']:.1f}, landing rate {evaluation['landing_rate']:.0%} over {args.test_episodes} episodes")
+    return save_path
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    try:
+        check_args(args)
+        if args.evaluate:
+            evaluate_file(args.evaluate, args.test_episodes)
+        else:
+            main(args)
+    except UserError as e:
+        exit_with_error(str(e))
+    except KeyboardInterrupt:
+        exit_with_error("stopped; what was logged so far is kept in its run folder", 130)
