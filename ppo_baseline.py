@@ -24,7 +24,7 @@ from common.cli import UserError, exit_with_error
 from common.env import final_observations, finished_episodes, make_vector_env
 from common.evaluate import save_agent
 from common.metrics import EpisodeLog, write_summary
-from common.networks import NumpyMLP, mlp, sample_categorical
+from common.networks import NumpyMLP, clip_grad_norm_, mlp, sample_categorical
 
 
 @dataclass
@@ -107,12 +107,12 @@ class Agent(nn.Module):
         return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
 
-def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps: int, on_episode):
+def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps: int):
     """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy).
 
     Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
-    truncated and final_obs (the true next observation where an episode ended, for bootstrapping).
-    on_episode(step, env_index, raw_return, length) is called for each finished episode.
+    truncated and final_obs (the true next observation where an episode ended, for bootstrapping), and
+    episodes: (step, env index, raw return, length) of each episode that ended, in order.
     """
     num_envs, obs_dim = next_obs.shape
     obs = np.zeros((num_steps, num_envs, obs_dim), np.float32)
@@ -121,15 +121,16 @@ def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps
     rewards = np.zeros((num_steps, num_envs), np.float32)
     terminated = np.zeros((num_steps, num_envs), bool)
     truncated = np.zeros((num_steps, num_envs), bool)
+    episodes = []
     for step in range(num_steps):
         obs[step] = next_obs
         actions[step] = sample_categorical(policy(next_obs), rng)
         next_obs, rewards[step], terminated[step], truncated[step], info = envs.step(actions[step])
         if "_final_obs" in info:  # an episode ended: next_obs is already the next episode's first
             final_obs[step] = final_observations(info, next_obs)
-            for i, raw_return, length in finished_episodes(info):
-                on_episode(step, i, raw_return, length)
-    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated, final_obs=final_obs)
+            episodes += [(step, *episode) for episode in finished_episodes(info)]
+    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
+                   final_obs=final_obs, episodes=episodes)
     return rollout, next_obs
 
 
@@ -164,6 +165,11 @@ def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: f
         last = deltas[t] + carry[t] * last
         advantages[t] = last
     return advantages, advantages + values
+
+
+def approx_kl(logratio: torch.Tensor) -> float:
+    """Unbiased low-variance estimate of KL(old || new) from log(new/old) of sampled actions (Schulman, 2020)."""
+    return ((logratio.exp() - 1) - logratio).mean().item()
 
 
 def check_args(args: Args):
@@ -210,23 +216,22 @@ def main(args: Args):
     next_obs, _ = envs.reset(seed=args.seed)
     envs.action_space.seed(args.seed)
 
-    def on_episode(step, env_index, raw_return, length):
-        episode_step = global_step + (step + 1) * args.num_envs
-        episode_log.add(episode_step, raw_return, length)
-        writer.add_scalar("charts/episodic_return", raw_return, episode_step)
-        writer.add_scalar("charts/episodic_length", length, episode_step)
-
     try:
         for iteration in range(1, num_iterations + 1):
             if args.anneal_lr:
                 optimizer.param_groups[0]["lr"] = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
-            rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps, on_episode)
-            global_step += batch_size
+            rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps)
             values, next_values = next_state_values(agent, rollout, next_obs)
             rewards = rollout["rewards"]
             dones = rollout["terminated"] | rollout["truncated"]
             advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
+            for step, _, raw_return, length in rollout["episodes"]:
+                episode_step = global_step + (step + 1) * args.num_envs
+                episode_log.add(episode_step, raw_return, length)
+                writer.add_scalar("charts/episodic_return", raw_return, episode_step)
+                writer.add_scalar("charts/episodic_length", length, episode_step)
+            global_step += batch_size
 
             # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
             b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
@@ -237,8 +242,9 @@ def main(args: Args):
             with torch.no_grad():
                 b_logprobs, _ = agent.log_prob_and_entropy(b_obs, b_actions)
 
-            stats = []
+            losses, logratios = [], []
             for epoch in range(args.update_epochs):
+                epoch_start = len(logratios)
                 perm = torch.randperm(batch_size)  # shuffle once per epoch; minibatches are then slices
                 e_obs, e_actions, e_logprobs = b_obs[perm], b_actions[perm], b_logprobs[perm]
                 e_advantages, e_returns, e_values = b_advantages[perm], b_returns[perm], b_values[perm]
@@ -264,17 +270,18 @@ def main(args: Args):
 
                     optimizer.zero_grad()
                     loss.backward()
-                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
+                    clip_grad_norm_(agent.parameters(), args.max_grad_norm)
                     optimizer.step()
+                    losses.append(torch.stack([pg_loss, v_loss, entropy_loss]).detach())
+                    logratios.append(logratio.detach())
 
-                    with torch.no_grad():
-                        approx_kl = ((ratio - 1) - logratio).mean()  # http://joschu.net/blog/kl-approx.html
-                        clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
-                    stats.append(torch.stack([pg_loss.detach(), v_loss.detach(), entropy_loss.detach(), approx_kl, clipfrac]))
-                if args.target_kl is not None and approx_kl > args.target_kl:
+                # KL and clip fraction from the saved log-ratios, not per minibatch: a tenth of its cost
+                if args.target_kl is not None and approx_kl(torch.cat(logratios[epoch_start:])) > args.target_kl:
                     break
 
-            pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = torch.stack(stats).mean(0).tolist()
+            pg_loss, v_loss, entropy_loss = torch.stack(losses).mean(0).tolist()
+            logratio = torch.cat(logratios)
+            clipfrac = ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item()
             var_returns = np.var(returns)
             explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
             sps = int(global_step / (time.time() - start_time))
@@ -282,7 +289,7 @@ def main(args: Args):
             writer.add_scalar("losses/value_loss", v_loss, global_step)
             writer.add_scalar("losses/policy_loss", pg_loss, global_step)
             writer.add_scalar("losses/entropy", entropy_loss, global_step)
-            writer.add_scalar("losses/approx_kl", approx_kl, global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl(logratio), global_step)
             writer.add_scalar("losses/clipfrac", clipfrac, global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
             writer.add_scalar("charts/SPS", sps, global_step)

@@ -3,6 +3,8 @@
 import gymnasium as gym
 import numpy as np
 
+from common.cli import UserError
+
 
 def make_env(env_id: str, capture_video: bool = False, video_dir: str = ""):
     """A thunk building one env; with capture_video the env records episodes to video_dir."""
@@ -27,13 +29,17 @@ def make_vector_env(env_id: str, num_envs: int = 1, capture_video: bool = False,
     and the true last observation comes in info["final_obs"] (needed to bootstrap truncated episodes).
     RecordEpisodeStatistics wraps the raw env rewards, so info["episode"] is always the raw return.
     """
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        raise UserError(f"unknown environment {env_id!r} ({e})")
     envs = gym.vector.SyncVectorEnv(
         [make_env(env_id, capture_video and i == 0, video_dir) for i in range(num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
     if not isinstance(envs.single_action_space, gym.spaces.Discrete):
-        raise ValueError(f"{env_id} has a {type(envs.single_action_space).__name__} action space; only Discrete is supported")
+        raise UserError(f"{env_id} has a {type(envs.single_action_space).__name__} action space; only Discrete is supported")
     return envs
 
 

@@ -58,3 +58,15 @@ def sample_categorical(logits: np.ndarray, rng: np.random.Generator) -> np.ndarr
     cdf = np.exp(logits - logits.max(-1, keepdims=True)).cumsum(-1)
     u = rng.random((len(logits), 1)) * cdf[:, -1:]
     return (u > cdf).sum(-1)
+
+
+def clip_grad_norm_(parameters, max_norm: float) -> torch.Tensor:
+    """torch.nn.utils.clip_grad_norm_ (L2, same scaling) in three foreach calls.
+
+    The library version spends most of its ~70 us sorting tensors by device and dtype, which matters
+    when it runs 320 times a rollout on a net this small.
+    """
+    grads = [p.grad for p in parameters if p.grad is not None]
+    total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total_norm + 1e-6)).clamp(max=1.0))
+    return total_norm

@@ -1,0 +1,88 @@
+"""Stable-Baselines3 peers of our scripts, on the same hyperparameters, writing the same run files.
+
+SB3 PPO gets the paper's PPO_CONFIG (ppo_baseline.py's defaults); SB3 DQN gets train_teacher.py's
+defaults. Each run writes episodes.csv (raw returns, from SB3's Monitor) and summary.json (SPS of the
+learning loop), so benchmarks and reproduce.py read SB3 runs and ours alike. Needs `pip install -e .[bench]`.
+
+    python benchmarks/sb3_peers.py --algo ppo --seed 42
+"""
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import tyro  # noqa: E402
+
+import ppo_baseline  # noqa: E402
+import train_teacher  # noqa: E402
+from common.metrics import EpisodeLog, write_summary  # noqa: E402
+
+
+@dataclass
+class Args:
+    algo: Literal["ppo", "dqn"] = "ppo"
+    """which SB3 algorithm: ppo (vs ppo_baseline.py) or dqn (vs train_teacher.py)"""
+    seed: int = 42
+    """seed of the run"""
+    total_timesteps: int | None = None
+    """environment steps; default that of our script (200k for ppo, 500k for dqn)"""
+    env_id: str = "LunarLander-v3"
+    """the id of the Gymnasium environment"""
+    runs_dir: str = "runs"
+    """folder of run folders"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__sb3_{algo}__{seed}__{unix time}"""
+    threads: int = 1
+    """torch threads of this process"""
+
+
+def make_model(args: Args, env):
+    from stable_baselines3 import DQN, PPO
+
+    if args.algo == "ppo":
+        ours = ppo_baseline.Args()
+        return PPO("MlpPolicy", env, learning_rate=ours.learning_rate, n_steps=ours.num_steps, batch_size=ours.minibatch_size,
+                   n_epochs=ours.update_epochs, gamma=ours.gamma, gae_lambda=ours.gae_lambda, clip_range=ours.clip_coef,
+                   ent_coef=ours.ent_coef, vf_coef=ours.vf_coef, max_grad_norm=ours.max_grad_norm, seed=args.seed, device="cpu"), ours
+    ours = train_teacher.Args()
+    return DQN("MlpPolicy", env, learning_rate=ours.learning_rate, buffer_size=ours.buffer_size, learning_starts=ours.learning_starts,
+               batch_size=ours.batch_size, gamma=ours.gamma, train_freq=ours.train_frequency, gradient_steps=ours.gradient_steps,
+               target_update_interval=ours.target_network_frequency, exploration_fraction=ours.exploration_fraction,
+               exploration_initial_eps=ours.start_e, exploration_final_eps=ours.end_e, max_grad_norm=ours.max_grad_norm,
+               policy_kwargs=dict(net_arch=list(ours.hidden_sizes)), seed=args.seed, device="cpu"), ours
+
+
+def main(args: Args):
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    torch.set_num_threads(args.threads)
+    run_name = args.run_name or f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}"
+    run_dir = os.path.join(args.runs_dir, run_name)
+    os.makedirs(run_dir, exist_ok=True)
+    env = Monitor(gym.make(args.env_id), os.path.join(run_dir, "monitor.csv"))
+    model, ours = make_model(args, env)
+    total = args.total_timesteps or ours.total_timesteps
+    start = time.time()
+    model.learn(total_timesteps=total)
+    seconds = time.time() - start
+    env.close()
+
+    log = EpisodeLog(run_dir)  # Monitor's raw returns, in our episode file format
+    for raw_return, length, step in zip(env.get_episode_rewards(), env.get_episode_lengths(), np.cumsum(env.get_episode_lengths())):
+        log.add(int(step), float(raw_return), int(length))
+    log.close()
+    write_summary(run_dir, dict(args=vars(args), global_step=int(model.num_timesteps), episodes=len(log.returns),
+                                final_100_mean_return=log.recent_mean(), sps=int(model.num_timesteps / seconds), seconds=seconds))
+    print(f"sb3 {args.algo} seed {args.seed}: {model.num_timesteps} steps at {int(model.num_timesteps / seconds)} SPS, "
+          f"final-100 mean raw return {log.recent_mean():.1f}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,429 @@
+"""PPO + PRM: ppo_baseline.py plus the paper's step-wise score, added to the rewards before GAE.
+
+PRM (the Psychological Regret Model) scores each step with the regret of a frozen teacher Q-network,
+    regret(s, a) = max_a' Q(s, a') - Q(s, a)  (>= 0),   r_aug = r - alpha * regret,
+and --score picks the other scores of the paper's framework: potential-based shaping with the teacher's
+Phi(s) = max_a Q(s, a), a physics heuristic for the lander, regret + physics, or none (= the baseline).
+The logged charts/episodic_return is always the raw environment return; the shaped one is logged apart.
+
+The paper's settings are Stable-Baselines3's PPO defaults, and everything the paper leaves out follows SB3
+too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, no LR
+annealing, no value clipping); each is a flag.
+
+    python ppo_prm.py --alpha 1.0 --seed 42
+    tensorboard --logdir runs
+"""
+
+import math
+import os
+import random
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import tyro
+
+from common.checkpoint import provenance
+from common.cli import UserError, exit_with_error, warn
+from common.env import final_observations, finished_episodes, make_vector_env
+from common.evaluate import save_agent
+from common.metrics import EpisodeLog, write_summary
+from common.networks import NumpyMLP, clip_grad_norm_, mlp, sample_categorical
+from common.teacher import DEFAULT_TEACHER, load_teacher
+
+SCORES = ("regret", "pbrs", "physics", "regret+physics", "none")
+TEACHER_SCORES = ("regret", "pbrs", "regret+physics")
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 42
+    """seed of the run (python, numpy, torch and the env)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` and deterministic algorithms"""
+    threads: int = 1
+    """torch threads of this process; run seeds as parallel processes instead"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json, the saved agent"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    capture_video: bool = False
+    """record videos of the agent (needs `pip install -e .[video]`) to runs/{run_name}/videos"""
+    save_model: bool = False
+    """save the actor to runs/{run_name}/agent.pt (evaluate with `python -m common.evaluate`)"""
+    progress_interval: float = 5.0
+    """seconds between two progress lines on stdout (0 = one per rollout)"""
+
+    # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
+    env_id: str = "LunarLander-v3"
+    """the id of the Gymnasium environment (discrete actions)"""
+    total_timesteps: int = 200_000
+    """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
+    learning_rate: float = 3e-4
+    """learning rate of the Adam optimizer"""
+    adam_eps: float = 1e-5
+    """epsilon of Adam (SB3's PPO uses 1e-5)"""
+    num_envs: int = 1
+    """number of parallel environments"""
+    num_steps: int = 2048
+    """steps per environment per rollout (SB3's n_steps)"""
+    anneal_lr: bool = False
+    """linearly anneal the learning rate to 0 (CleanRL's default; off in SB3)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """lambda of generalized advantage estimation"""
+    minibatch_size: int = 64
+    """transitions per minibatch (SB3's batch_size)"""
+    update_epochs: int = 10
+    """passes over the rollout per update"""
+    norm_adv: bool = True
+    """normalise advantages within each minibatch"""
+    clip_coef: float = 0.2
+    """surrogate clipping coefficient"""
+    clip_vloss: bool = False
+    """clip the value loss around the old values, with clip_coef (CleanRL's default; off in SB3)"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient (the value loss is the plain MSE, as in SB3)"""
+    max_grad_norm: float = 0.5
+    """maximum global norm of the gradient"""
+    target_kl: float | None = None
+    """stop the update's epochs early once the approximate KL exceeds this (None = never)"""
+    hidden_size: int = 64
+    """width of the two hidden layers of the actor and of the critic"""
+
+    # The step-wise score
+    score: str = "regret"
+    """step-wise score added to the rewards: regret | pbrs | physics | regret+physics | none (= ppo_baseline.py)"""
+    alpha: float = 1.0
+    """weight of the teacher's score: r - alpha * regret, or r + alpha * (gamma Phi(s') - Phi(s)) for pbrs"""
+    teacher: str = DEFAULT_TEACHER
+    """teacher file (made by train_teacher.py) for the regret and pbrs scores"""
+    physics_coef: float = 1.0
+    """weight of the physics heuristic's shaping (physics and regret+physics scores)"""
+
+
+class Agent(nn.Module):
+    """Separate actor and critic MLPs with orthogonal init (gains sqrt(2), 0.01 for logits, 1 for value)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden_size: int = 64):
+        super().__init__()
+        self.hidden_sizes = [hidden_size, hidden_size]
+        self.actor = mlp(obs_dim, self.hidden_sizes, n_actions, out_gain=0.01)
+        self.critic = mlp(obs_dim, self.hidden_sizes, 1, out_gain=1.0)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def log_prob_and_entropy(self, obs: torch.Tensor, actions: torch.Tensor):
+        log_probs = self.actor(obs).log_softmax(-1)
+        entropy = -(log_probs.exp() * log_probs).sum(-1)
+        return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
+
+
+def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps: int):
+    """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy).
+
+    Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
+    truncated and final_obs (the true next observation where an episode ended, for bootstrapping), and
+    episodes: (step, env index, raw return, length) of each episode that ended, in order.
+    """
+    num_envs, obs_dim = next_obs.shape
+    obs = np.zeros((num_steps, num_envs, obs_dim), np.float32)
+    final_obs = np.zeros_like(obs)
+    actions = np.zeros((num_steps, num_envs), np.int64)
+    rewards = np.zeros((num_steps, num_envs), np.float32)
+    terminated = np.zeros((num_steps, num_envs), bool)
+    truncated = np.zeros((num_steps, num_envs), bool)
+    episodes = []
+    for step in range(num_steps):
+        obs[step] = next_obs
+        actions[step] = sample_categorical(policy(next_obs), rng)
+        next_obs, rewards[step], terminated[step], truncated[step], info = envs.step(actions[step])
+        if "_final_obs" in info:  # an episode ended: next_obs is already the next episode's first
+            final_obs[step] = final_observations(info, next_obs)
+            episodes += [(step, *episode) for episode in finished_episodes(info)]
+    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
+                   final_obs=final_obs, episodes=episodes)
+    return rollout, next_obs
+
+
+def next_state_values(agent: Agent, rollout: dict, next_obs: np.ndarray):
+    """(V(s_t), V(s_{t+1})) for the whole rollout in two batched critic calls.
+
+    V(s_{t+1}) is 0 where the episode terminated, and the value of the final observation where it was
+    truncated (the time limit is not part of the task, so the return goes on past it).
+    """
+    num_steps, num_envs, obs_dim = rollout["obs"].shape
+    with torch.no_grad():
+        values = agent.get_value(torch.from_numpy(rollout["obs"])).numpy()
+        next_values = np.concatenate([values[1:], agent.get_value(torch.from_numpy(next_obs))[None].numpy()])
+        cut = rollout["truncated"] & ~rollout["terminated"]
+        if cut.any():
+            next_values[cut] = agent.get_value(torch.from_numpy(rollout["final_obs"][cut])).numpy()
+    next_values[rollout["terminated"]] = 0.0
+    return values, next_values
+
+
+def regret(q_values: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """max_a' Q(s, a') - Q(s, a): how much value the action taken gave up by the teacher's measure.
+
+    Never negative, and exactly 0 where the action is the teacher's greedy one.
+    """
+    return q_values.max(-1) - np.take_along_axis(q_values, actions[..., None], -1)[..., 0]
+
+
+def potential_shaping(phi: np.ndarray, phi_next: np.ndarray, terminated: np.ndarray, gamma: float) -> np.ndarray:
+    """gamma * Phi(s') - Phi(s), with Phi = 0 after termination (Ng et al. 1999: leaves the optimal policy as is).
+
+    After a truncation s' is the final observation, whose potential counts: the episode did not end there.
+    """
+    return gamma * np.where(terminated, 0.0, phi_next) - phi
+
+
+def physics_potential(obs: np.ndarray) -> np.ndarray:
+    """A lander heuristic Phi(s) for what the env's own reward does not shape.
+
+    LunarLander's reward already is a potential difference over distance to the pad, speed, tilt and leg
+    contact. It says nothing of the spin or of how fast the lander falls for its height. This potential
+    adds both: -10 |angular velocity| (steady attitude early, no oscillation) and -10 max(0, -v_y - y)
+    (sink rate above the altitude, in the observation's units, means no room left to brake).
+    obs = [x, y, v_x, v_y, angle, angular velocity, left leg, right leg].
+    """
+    return -10.0 * np.abs(obs[..., 5]) - 10.0 * np.maximum(0.0, -obs[..., 3] - obs[..., 1])
+
+
+def true_next_obs(rollout: dict, next_obs: np.ndarray) -> np.ndarray:
+    """s_{t+1} of every step: the next step's observation, or the final one where an episode ended."""
+    following = np.concatenate([rollout["obs"][1:], next_obs[None]])
+    ended = (rollout["terminated"] | rollout["truncated"])[..., None]
+    return np.where(ended, rollout["final_obs"], following)
+
+
+def episode_sums(rewards: np.ndarray, dones: np.ndarray, running: np.ndarray) -> list:
+    """Sum of rewards over each episode that ends in this rollout, in time then env order.
+
+    running holds each env's partial sum of an episode begun in an earlier rollout; updated in place.
+    """
+    cumulative = np.cumsum(rewards, 0, dtype=np.float64) + running
+    start = np.zeros_like(running)
+    sums = []
+    for t, i in zip(*np.nonzero(dones)):
+        sums.append(float(cumulative[t, i] - start[i]))
+        start[i] = cumulative[t, i]
+    running[:] = cumulative[-1] - start
+    return sums
+
+
+def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: float):
+    """Generalized advantage estimation; arrays of shape (num_steps, num_envs).
+
+    next_values[t] is the value of the true next state (0 after termination); dones[t] (terminated or
+    truncated) stops the recursion, because step t+1 then belongs to the next episode.
+    """
+    deltas = rewards + gamma * next_values - values
+    carry = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(deltas)
+    last = np.zeros(deltas.shape[1], deltas.dtype)
+    for t in reversed(range(len(deltas))):
+        last = deltas[t] + carry[t] * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def approx_kl(logratio: torch.Tensor) -> float:
+    """Unbiased low-variance estimate of KL(old || new) from log(new/old) of sampled actions (Schulman, 2020)."""
+    return ((logratio.exp() - 1) - logratio).mean().item()
+
+
+def check_args(args: Args):
+    if args.total_timesteps <= 0 or args.num_steps <= 0 or args.num_envs <= 0 or args.update_epochs <= 0:
+        raise UserError("--total-timesteps, --num-steps, --num-envs and --update-epochs must be positive")
+    if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
+        raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
+    if not (0 <= args.gamma <= 1 and 0 <= args.gae_lambda <= 1):
+        raise UserError("--gamma and --gae-lambda must be in [0, 1]")
+    if args.score not in SCORES:
+        raise UserError(f"unknown --score {args.score!r}; choose one of {', '.join(SCORES)}")
+    if not (math.isfinite(args.alpha) and math.isfinite(args.physics_coef)):
+        raise UserError("--alpha and --physics-coef must be finite numbers")
+    if args.alpha < 0:
+        warn(f"--alpha {args.alpha} is negative: the score now rewards what it should penalise (an ablation?)")
+    if args.capture_video:
+        try:
+            import moviepy  # noqa: F401
+        except ImportError:
+            raise UserError("--capture-video needs moviepy: pip install -e .[video]")
+
+
+def main(args: Args):
+    run_name = args.run_name or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_dir = os.path.join(args.runs_dir, run_name)
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this run
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    envs = make_vector_env(args.env_id, args.num_envs, args.capture_video, os.path.join(run_dir, "videos"))
+    obs_dim, n_actions = int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)
+    teacher = None
+    if args.score in TEACHER_SCORES:  # frozen: eval mode, no gradients (load_teacher sees to it)
+        teacher, _ = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)
+
+    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    episode_log = EpisodeLog(run_dir, extra_columns=["shaped_return"])
+
+    agent = Agent(obs_dim, n_actions, args.hidden_size)
+    # fused Adam: one kernel for all parameters, ~4x cheaper than the per-tensor loop on these tiny nets
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=args.adam_eps, fused=True)
+    policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
+    rng = np.random.default_rng(args.seed)  # draws the rollout's actions
+
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    global_step, start_time, last_print = 0, time.time(), 0.0
+    next_obs, _ = envs.reset(seed=args.seed)
+    envs.action_space.seed(args.seed)
+    shaped_running = np.zeros(args.num_envs)  # shaped return of each env's unfinished episode
+
+    try:
+        for iteration in range(1, num_iterations + 1):
+            if args.anneal_lr:
+                optimizer.param_groups[0]["lr"] = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+
+            rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps)
+            values, next_values = next_state_values(agent, rollout, next_obs)
+            rewards = rollout["rewards"]
+            dones = rollout["terminated"] | rollout["truncated"]
+
+            # PRM: the step-wise score of every (s_t, a_t), in one batched teacher forward per rollout
+            score = np.zeros_like(rewards)
+            if teacher is not None:
+                with torch.no_grad():
+                    q_values = teacher(torch.from_numpy(rollout["obs"])).numpy()
+                step_regret = regret(q_values, rollout["actions"])
+                if "regret" in args.score:
+                    # r_aug = r - alpha * regret. The paper's Algorithm 1 prints "+ alpha * regret", which
+                    # would reward mistakes; its text and implementation section subtract. So do we.
+                    score -= args.alpha * step_regret
+                if args.score == "pbrs":
+                    with torch.no_grad():
+                        phi_next = teacher(torch.from_numpy(true_next_obs(rollout, next_obs))).max(-1).values.numpy()
+                    score += args.alpha * potential_shaping(q_values.max(-1), phi_next, rollout["terminated"], args.gamma)
+                writer.add_scalar("prm/regret_mean", step_regret.mean(), global_step)
+                writer.add_scalar("prm/regret_max", step_regret.max(), global_step)
+                writer.add_scalar("prm/teacher_agreement", (rollout["actions"] == q_values.argmax(-1)).mean(), global_step)
+            if "physics" in args.score:
+                phi, phi_next = physics_potential(rollout["obs"]), physics_potential(true_next_obs(rollout, next_obs))
+                score += args.physics_coef * potential_shaping(phi, phi_next, rollout["terminated"], args.gamma)
+            writer.add_scalar("prm/score_mean", score.mean(), global_step)
+            rewards = rewards + score  # the shaped rewards are what GAE and the critic see
+            shaped_returns = episode_sums(rewards, dones, shaped_running)
+
+            advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
+            for (step, _, raw_return, length), shaped_return in zip(rollout["episodes"], shaped_returns):
+                episode_step = global_step + (step + 1) * args.num_envs
+                episode_log.add(episode_step, raw_return, length, shaped_return)
+                writer.add_scalar("charts/episodic_return", raw_return, episode_step)  # raw, never shaped
+                writer.add_scalar("charts/shaped_return", shaped_return, episode_step)
+                writer.add_scalar("charts/episodic_length", length, episode_step)
+            global_step += batch_size
+
+            # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
+            b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
+            b_actions = torch.from_numpy(rollout["actions"].reshape(-1))
+            b_advantages = torch.from_numpy(advantages.reshape(-1))
+            b_returns = torch.from_numpy(returns.reshape(-1))
+            b_values = torch.from_numpy(values.reshape(-1))
+            with torch.no_grad():
+                b_logprobs, _ = agent.log_prob_and_entropy(b_obs, b_actions)
+
+            losses, logratios = [], []
+            for epoch in range(args.update_epochs):
+                epoch_start = len(logratios)
+                perm = torch.randperm(batch_size)  # shuffle once per epoch; minibatches are then slices
+                e_obs, e_actions, e_logprobs = b_obs[perm], b_actions[perm], b_logprobs[perm]
+                e_advantages, e_returns, e_values = b_advantages[perm], b_returns[perm], b_values[perm]
+                for start in range(0, batch_size, args.minibatch_size):
+                    mb = slice(start, start + args.minibatch_size)
+                    newlogprob, entropy = agent.log_prob_and_entropy(e_obs[mb], e_actions[mb])
+                    newvalue = agent.get_value(e_obs[mb])
+                    logratio = newlogprob - e_logprobs[mb]
+                    ratio = logratio.exp()
+
+                    mb_advantages = e_advantages[mb]
+                    if args.norm_adv and len(mb_advantages) > 1:
+                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+
+                    pg_loss = torch.max(-mb_advantages * ratio, -mb_advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    if args.clip_vloss:
+                        v_clipped = e_values[mb] + (newvalue - e_values[mb]).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - e_returns[mb]) ** 2, (v_clipped - e_returns[mb]) ** 2).mean()
+                    else:
+                        v_loss = ((newvalue - e_returns[mb]) ** 2).mean()
+                    entropy_loss = entropy.mean()
+                    loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
+
+                    optimizer.zero_grad()
+                    loss.backward()
+                    clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                    losses.append(torch.stack([pg_loss, v_loss, entropy_loss]).detach())
+                    logratios.append(logratio.detach())
+
+                # KL and clip fraction from the saved log-ratios, not per minibatch: a tenth of its cost
+                if args.target_kl is not None and approx_kl(torch.cat(logratios[epoch_start:])) > args.target_kl:
+                    break
+
+            pg_loss, v_loss, entropy_loss = torch.stack(losses).mean(0).tolist()
+            logratio = torch.cat(logratios)
+            clipfrac = ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item()
+            var_returns = np.var(returns)
+            explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
+            sps = int(global_step / (time.time() - start_time))
+            writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
+            writer.add_scalar("losses/value_loss", v_loss, global_step)
+            writer.add_scalar("losses/policy_loss", pg_loss, global_step)
+            writer.add_scalar("losses/entropy", entropy_loss, global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl(logratio), global_step)
+            writer.add_scalar("losses/clipfrac", clipfrac, global_step)
+            writer.add_scalar("losses/explained_variance", explained_var, global_step)
+            writer.add_scalar("charts/SPS", sps, global_step)
+            if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
+                last_print = time.time()
+                print(f"step {global_step:>8}/{num_iterations * batch_size} | SPS {sps:>5} | episodes {len(episode_log.returns):>5} "
+                      f"| mean raw return (last 100) {episode_log.recent_mean():8.1f}", flush=True)
+    finally:  # a stopped run keeps what it logged
+        writer.close()
+        episode_log.close()
+        envs.close()
+
+    if args.save_model:
+        save_agent(os.path.join(run_dir, "agent.pt"), agent.actor,
+                   dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
+    write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
+                                final_100_mean_return=episode_log.recent_mean(), sps=sps,
+                                seconds=time.time() - start_time, **made_by))
+    return run_dir
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    try:
+        check_args(args)
+        main(args)
+    except UserError as e:
+        exit_with_error(str(e))
+    except KeyboardInterrupt:
+        exit_with_error("stopped; what was logged so far is kept in its run folder", 130)

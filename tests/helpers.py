@@ -1,0 +1,60 @@
+"""Small fixtures shared by the tests: a toy env with known episodes, tiny teachers, short run configs."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+
+from common.teacher import QNetwork, save_teacher
+
+ROOT = __file__.rsplit("/tests/", 1)[0]
+
+
+class CounterEnv(gym.Env):
+    """obs = [t, episode number]; reward 1 a step. Odd episodes terminate at t = 3, even ones are
+    truncated by the time limit at t = 5 (registered with max_episode_steps=5)."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self):
+        self.episode = -1
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episode, self.t = self.episode + 1, 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), 1.0, self.episode % 2 == 1 and self.t == 3, False, {}
+
+    def _obs(self):
+        return np.array([self.t, self.episode], np.float32)
+
+
+gym.register("Counter-v0", entry_point=CounterEnv, max_episode_steps=5, disable_env_checker=True)
+
+
+def tiny_teacher(path, env_id="LunarLander-v3", obs_dim=8, n_actions=4, seed=0):
+    """A random (untrained) teacher file, enough to exercise PRM's code paths."""
+    import torch
+
+    torch.manual_seed(seed)
+    q = QNetwork(obs_dim, n_actions, (16,))
+    save_teacher(str(path), q, dict(env_id=env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=[16],
+                                    total_timesteps=0, seed=seed))
+    return q
+
+
+def short_run(args_cls, tmp_path, name, **overrides):
+    """Args for a run of two 512-step rollouts, one epoch, writing under tmp_path."""
+    fields = dict(total_timesteps=1024, num_steps=512, update_epochs=1, runs_dir=str(tmp_path), run_name=name, progress_interval=1e9)
+    fields.update(overrides)
+    return args_cls(**fields)
+
+
+def run_script(*argv, cwd=None):
+    """Run a script as a user would; returns the CompletedProcess (text output)."""
+    return subprocess.run([sys.executable, *argv], cwd=cwd or ROOT, capture_output=True, text=True, timeout=300)

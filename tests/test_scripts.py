@@ -1,0 +1,94 @@
+"""The scripts as a user runs them: a short run's files, determinism, --help."""
+
+import ast
+import glob
+import os
+import re
+
+import numpy as np
+import pytest
+
+import ppo_baseline
+import ppo_prm
+import train_teacher
+from common.evaluate import evaluate_policy, load_agent_actor
+from common.metrics import read_episodes
+from tests.helpers import ROOT, run_script, short_run
+
+
+def test_smoke_run_writes_tensorboard_events_and_finite_raw_returns(tmp_path):
+    run_dir = ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "smoke", save_model=True))
+    assert glob.glob(os.path.join(run_dir, "events.out.tfevents.*"))
+    episodes = read_episodes(run_dir)
+    assert len(episodes["return"]) > 5 and np.isfinite(episodes["return"]).all()
+    assert (np.diff(episodes["global_step"]) >= 0).all() and episodes["global_step"][-1] <= 1024
+    actor, meta = load_agent_actor(os.path.join(run_dir, "agent.pt"))
+    returns, _ = evaluate_policy(lambda obs: actor(obs).argmax(-1).item(), meta["env_id"], episodes=2)
+    assert np.isfinite(returns).all()
+
+
+def test_tensorboard_holds_the_logged_charts(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "tb"))
+    tags = EventAccumulator(run_dir).Reload().Tags()["scalars"]
+    for tag in ["charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/value_loss", "losses/policy_loss",
+                "losses/entropy", "losses/approx_kl", "losses/clipfrac", "losses/explained_variance"]:
+        assert tag in tags
+
+
+def test_same_seed_gives_identical_episode_returns(tmp_path):
+    first = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "a", seed=7)))
+    second = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "b", seed=7)))
+    other = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "c", seed=8)))
+    assert np.array_equal(first["return"], second["return"]) and np.array_equal(first["length"], second["length"])
+    assert not np.array_equal(first["return"][:10], other["return"][:10])
+
+
+def documented_fields(script_path):
+    """{field: docstring} of the Args dataclass, read from the source as tyro reads it."""
+    tree = ast.parse(open(script_path).read())
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    docs = {}
+    for node, following in zip(body, body[1:] + [None]):
+        if isinstance(node, ast.AnnAssign):
+            doc = following.value.value if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant) else None
+            docs[node.target.id] = doc
+    return docs
+
+
+@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_prm.py", "train_teacher.py"])
+def test_help_lists_every_flag_with_its_doc(script):
+    result = run_script(script, "--help")
+    assert result.returncode == 0, result.stderr
+    text = re.sub(r"[│╭╮╰╯─\s]+", " ", result.stdout)
+    for field, doc in documented_fields(os.path.join(ROOT, script)).items():
+        assert doc, f"{script}: Args.{field} has no docstring"
+        assert "--" + field.replace("_", "-") in text, f"--{field} missing from {script} --help"
+        assert " ".join(doc.split()[:6]) in text, f"doc of --{field} missing from {script} --help"
+
+
+@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_prm.py", "train_teacher.py"])
+def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path):
+    result = run_script(script, "--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs"))
+    assert result.returncode != 0
+    assert result.stderr.strip().count("\n") == 0 and result.stderr.startswith("error:"), result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_unknown_env_gives_one_line_error(tmp_path):
+    result = run_script("ppo_baseline.py", "--env-id", "NoSuchEnv-v9", "--runs-dir", str(tmp_path))
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert result.stderr.startswith("error: unknown environment 'NoSuchEnv-v9'")
+
+
+def test_teacher_smoke_run_writes_a_loadable_teacher(tmp_path):
+    from common.teacher import load_teacher
+
+    args = train_teacher.Args(total_timesteps=3000, learning_starts=500, eval_interval=1500, eval_episodes=1, test_episodes=2,
+                              runs_dir=str(tmp_path), run_name="teacher", progress_interval=1e9, save_path=str(tmp_path / "t.pt"))
+    path = train_teacher.main(args)
+    q_network, meta = load_teacher(path, "LunarLander-v3", 8, 4)
+    assert meta["total_timesteps"] == 3000 and meta["evaluation"]["episodes"] == 2
+    assert os.path.exists(tmp_path / "t.json") and np.isfinite(read_episodes(str(tmp_path / "teacher"))["return"]).all()
+    assert "command" in meta and "code_version" in meta

@@ -1,0 +1,97 @@
+"""The teacher file format: round trip, clear refusals, and the shipped teacher."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from common.checkpoint import save_checkpoint
+from common.cli import UserError
+from common.teacher import DEFAULT_TEACHER, load_teacher
+from tests.helpers import ROOT, run_script, tiny_teacher
+
+
+def test_round_trip_gives_the_same_q_values(tmp_path):
+    original = tiny_teacher(tmp_path / "t.pt")
+    loaded, meta = load_teacher(str(tmp_path / "t.pt"), "LunarLander-v3", 8, 4)
+    obs = torch.randn(64, 8)
+    assert torch.equal(original(obs), loaded(obs))
+    assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
+    assert meta["env_id"] == "LunarLander-v3" and meta["hidden_sizes"] == [16]
+
+
+def test_loading_is_weights_only(tmp_path):
+    """A pickle that would run code is refused, not run."""
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
+    torch.save({"format": "stepscorer", "kind": "teacher", "x": Evil()}, tmp_path / "evil.pt")
+    with pytest.raises(UserError, match="not a readable teacher file"):
+        load_teacher(str(tmp_path / "evil.pt"))
+    assert not (tmp_path / "pwned").exists()
+
+
+def make_bad_files(tmp_path):
+    tiny_teacher(tmp_path / "good.pt")
+    data = (tmp_path / "good.pt").read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(data[: len(data) // 2])
+    (tmp_path / "random.pt").write_bytes(np.random.default_rng(0).bytes(3000))
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    save_checkpoint(str(tmp_path / "agent.pt"), "agent", {"env_id": "LunarLander-v3"}, {})
+    tiny_teacher(tmp_path / "cartpole.pt", env_id="CartPole-v1", obs_dim=4, n_actions=2)
+
+
+BAD_FILES = [
+    ("truncated.pt", "not a readable teacher file"),
+    ("random.pt", "not a readable teacher file"),
+    ("foreign.pt", "is not a StepScorer checkpoint"),
+    ("agent.pt", "holds a agent, not a teacher"),
+    ("cartpole.pt", "is a teacher for CartPole-v1, not for LunarLander-v3"),
+    ("missing.pt", "no teacher file at"),
+]
+
+
+@pytest.mark.parametrize("name, message", BAD_FILES)
+def test_bad_teacher_file_gives_a_clear_error(tmp_path, name, message):
+    make_bad_files(tmp_path)
+    with pytest.raises(UserError, match=message):
+        load_teacher(str(tmp_path / name), "LunarLander-v3", 8, 4)
+
+
+@pytest.mark.parametrize("name, message", [BAD_FILES[0], BAD_FILES[2]])
+def test_no_traceback_reaches_the_user(tmp_path, name, message):
+    make_bad_files(tmp_path)
+    for script in ("ppo_prm.py", "train_teacher.py"):
+        flag = "--teacher" if script == "ppo_prm.py" else "--evaluate"
+        result = run_script(script, flag, str(tmp_path / name), "--runs-dir", str(tmp_path / "runs"))
+        assert result.returncode != 0 and "Traceback" not in result.stderr
+        assert result.stderr.startswith("error:") and message in result.stderr and result.stderr.strip().count("\n") == 0
+
+
+SHIPPED = os.path.join(ROOT, DEFAULT_TEACHER)
+# Greedy actions of the shipped teacher on fixed_states(); regenerate only when the teacher is replaced on purpose.
+SHIPPED_GREEDY_ACTIONS = [0, 0, 1, 2, 1, 0, 2, 2, 2, 1, 0, 3, 1, 1, 1, 2, 1, 0, 2, 1, 1, 1, 2, 0, 1, 2, 2, 3, 1, 0, 1, 2]
+
+
+def fixed_states():
+    rng = np.random.default_rng(12345)
+    low = np.array([-1.0, 0.0, -1.0, -1.0, -0.5, -0.5, 0.0, 0.0], np.float32)
+    high = np.array([1.0, 1.4, 1.0, 0.5, 0.5, 0.5, 1.0, 1.0], np.float32)
+    states = rng.uniform(low, high, size=(32, 8)).astype(np.float32)
+    states[:, 6:] = states[:, 6:] > 0.5  # leg contacts are 0 or 1
+    return torch.from_numpy(states)
+
+
+def test_shipped_teacher_fits_lunar_lander_and_its_greedy_actions_are_stable():
+    import gymnasium as gym
+
+    env = gym.make("LunarLander-v3")
+    q_network, meta = load_teacher(SHIPPED, "LunarLander-v3", env.observation_space.shape[0], int(env.action_space.n))
+    assert meta["evaluation"]["episodes"] == 100
+    assert meta["evaluation"]["mean_return"] >= 200 and meta["evaluation"]["landing_rate"] >= 0.75
+    assert os.path.getsize(SHIPPED) < 1_000_000
+    actions = q_network(fixed_states()).argmax(-1).tolist()
+    assert actions == SHIPPED_GREEDY_ACTIONS
