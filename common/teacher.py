@@ -5,6 +5,8 @@ trusts the Q-values: env id, observation and action sizes, hidden sizes, plus ho
 steps, seed, evaluation, command, code version).
 """
 
+import os
+
 import torch
 import torch.nn as nn
 
@@ -12,7 +14,8 @@ from common.checkpoint import check_env_match, load_checkpoint, save_checkpoint
 from common.cli import UserError
 from common.networks import mlp
 
-DEFAULT_TEACHER = "teachers/LunarLander-v3.pt"
+# The shipped teacher, found from any working directory.
+DEFAULT_TEACHER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "teachers", "LunarLander-v3.pt")
 REQUIRED_META = ("env_id", "obs_dim", "n_actions", "hidden_sizes", "total_timesteps", "seed")
 
 

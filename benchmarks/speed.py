@@ -1,0 +1,92 @@
+"""Speed benchmark: our scripts against their SB3 peers, measured one after the other in the same run.
+
+These machines are shared and noisy, so a speed figure is only a ratio against a peer measured in the
+same run on the same config. Each run is a fresh process with one torch thread; SPS is environment steps
+over the learning loop's time (as SB3 counts its fps), peak memory is the process's maximum RSS.
+
+    python benchmarks/speed.py --suite ppo     # SB3 PPO vs ppo_baseline.py vs ppo_prm.py (paper config)
+    python benchmarks/speed.py --suite dqn     # SB3 DQN vs train_teacher.py (teacher config)
+"""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from typing import Literal
+
+import tyro
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SUITES = {
+    # name: [(label, command)]; the first entry is the peer every ratio is against
+    "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo"]),
+            ("ppo_baseline.py", ["ppo_baseline.py"]),
+            ("ppo_prm.py (regret)", ["ppo_prm.py", "--score", "regret"])],
+    "dqn": [("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
+            ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"])],
+}
+
+
+@dataclass
+class Args:
+    suite: Literal["ppo", "dqn"] = "ppo"
+    """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm) or dqn (SB3 DQN, train_teacher)"""
+    total_timesteps: int = 200_000
+    """environment steps of every run"""
+    seed: int = 42
+    """seed of every run"""
+    repeats: int = 1
+    """runs of each script, interleaved (peer, ours, peer, ours, ...); the report gives the median"""
+    out: str | None = None
+    """also write the table to this markdown file"""
+
+
+def measure(command: list, args: Args, scratch: str, name: str) -> dict:
+    """Run one command as a fresh process; its SPS (from its summary.json) and peak RSS in MB."""
+    full = [sys.executable, *command, "--seed", str(args.seed), "--total-timesteps", str(args.total_timesteps),
+            "--threads", "1", "--runs-dir", scratch, "--run-name", name]
+    proc = subprocess.Popen(full, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"error: {' '.join(command)} failed: {proc.stderr.read().decode().strip().splitlines()[-1:]}")
+    with open(os.path.join(scratch, name, "summary.json")) as f:
+        summary = json.load(f)
+    return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024}
+
+
+def main(args: Args):
+    import statistics
+
+    entries = SUITES[args.suite]
+    results = {label: [] for label, _ in entries}
+    with tempfile.TemporaryDirectory() as scratch:
+        for repeat in range(args.repeats):
+            for i, (label, command) in enumerate(entries):
+                result = measure(command, args, scratch, f"{i}_{repeat}")
+                results[label].append(result)
+                print(f"{label:<22} run {repeat + 1}: {result['sps']:>6} SPS, peak {result['peak_mb']:.0f} MB", flush=True)
+    peer_label = entries[0][0]
+    peer_sps = statistics.median(r["sps"] for r in results[peer_label])
+    lines = [f"Suite {args.suite}: {args.total_timesteps:,} steps, seed {args.seed}, {args.repeats} run(s) each, one thread a process",
+             "", f"| script | SPS (median) | ratio to {peer_label} | peak memory MB (max) |", "|---|---|---|---|"]
+    for label, _ in entries:
+        sps = statistics.median(r["sps"] for r in results[label])
+        peak = max(r["peak_mb"] for r in results[label])
+        lines.append(f"| {label} | {sps:.0f} | {sps / peer_sps:.2f}x | {peak:.0f} |")
+    if args.suite == "ppo":
+        base = statistics.median(r["sps"] for r in results["ppo_baseline.py"])
+        prm = statistics.median(r["sps"] for r in results["ppo_prm.py (regret)"])
+        lines += ["", f"PRM's cost: ppo_prm.py runs at {prm / base:.1%} of ppo_baseline.py's SPS ({1 - prm / base:+.1%} slower)."]
+    text = "\n".join(lines)
+    print("\n" + text)
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            f.write(f"Command: `python benchmarks/speed.py {' '.join(sys.argv[1:])}`\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

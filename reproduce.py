@@ -1,0 +1,453 @@
+"""Reproduce the StepScorer paper: Table 1, Table 2 (ablation) and the learning-curve figure, over 5 seeds.
+
+Runs every method x seed as its own process (--workers at a time, one torch thread each), then writes
+the report under --out-dir from the runs' episode files: a markdown table beside the paper's claims,
+a CSV of per-run metrics, and PNG learning curves. Finished runs are found again and not rerun, so a
+stopped reproduction resumes where it stopped; a failed run is reported and does not stop the others.
+
+    python reproduce.py                                  # the paper's grid: 5 methods x 5 seeds x 200k steps
+    python reproduce.py --methods ppo sb3-ppo --out-dir results/baseline_vs_sb3
+    python reproduce.py --report-only                    # rewrite the report from finished runs
+"""
+
+import csv
+import datetime
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import tyro
+
+from common.checkpoint import provenance
+from common.cli import UserError, exit_with_error
+from common.metrics import SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability
+from common.teacher import DEFAULT_TEACHER, load_teacher
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+
+
+@dataclass(frozen=True)
+class Method:
+    label: str
+    command: tuple  # script and its flags
+    uses_teacher: bool
+    paper_solve: str = ""  # the paper's "episodes to solve" (Tables 1 and 2)
+    paper_final: str = ""  # the paper's "final average reward" (Table 1)
+
+
+METHODS = {
+    "ppo": Method("PPO (baseline)", ("ppo_baseline.py",), False, ">550", "140 ± 15"),
+    "prm": Method("PPO + PRM (regret)", ("ppo_prm.py", "--score", "regret"), True, "~350", "300 ± 20"),
+    "physics": Method("Physics heuristics only", ("ppo_prm.py", "--score", "physics"), False, "~400"),
+    "prm+physics": Method("PRM (regret + physics)", ("ppo_prm.py", "--score", "regret+physics"), True, "~350"),
+    "pbrs": Method("PBRS, Phi(s) = max_a Q(s,a)", ("ppo_prm.py", "--score", "pbrs"), True),
+    "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
+}
+PAPER_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs")
+COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple", "sb3-ppo": "tab:gray"}
+
+
+@dataclass
+class Args:
+    methods: tuple[str, ...] = PAPER_METHODS
+    """methods to run: ppo, prm, physics, prm+physics, pbrs, sb3-ppo (the SB3 peer, needs the bench extra)"""
+    seeds: tuple[int, ...] = (42, 100, 250, 500, 1000)
+    """seeds of every method (the paper's five)"""
+    total_timesteps: int = 200_000
+    """environment steps of each run"""
+    alpha: float = 1.0
+    """weight of the teacher's score (prm, prm+physics, pbrs)"""
+    teacher: str = DEFAULT_TEACHER
+    """teacher file for the methods that use one"""
+    workers: int = os.cpu_count() or 1
+    """runs at a time on this machine (one torch thread each)"""
+    runs_dir: str = "runs/reproduce"
+    """where the runs' folders go (a run whose folder holds a finished run of the same command is not rerun)"""
+    out_dir: str = "results"
+    """where the report goes: report.md, runs.csv, learning_curves*.png"""
+    window: int = 100
+    """episodes of the moving average for 'solved' (metric 1) and stability (metric 3)"""
+    threshold: float = 200.0
+    """raw return at which the moving average counts as solved"""
+    report_only: bool = False
+    """do not run anything; write the report from the finished runs"""
+    ray: str | None = None
+    """address of an existing Ray cluster to run the grid on (needs `pip install -e .[ray]`), e.g. 127.0.0.1:6379"""
+    bootstrap_resamples: int = 20_000
+    """resamples of the stratified bootstrap for the confidence intervals"""
+
+
+@dataclass
+class Run:
+    method: str
+    seed: int
+    name: str
+    command: list
+
+    def folder(self, runs_dir):
+        return os.path.join(runs_dir, self.name)
+
+
+def repo_relative(path: str) -> str:
+    """A path inside the repo relative to its root (runs start there, locally and on Ray), else absolute."""
+    relative = os.path.relpath(os.path.abspath(path), ROOT)
+    return os.path.abspath(path) if relative.startswith("..") else relative
+
+
+def plan_runs(args: Args) -> list:
+    runs = []
+    for method in args.methods:
+        spec = METHODS[method]
+        for seed in args.seeds:
+            name = f"{method}__seed{seed}"
+            command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps), "--threads", "1"]
+            if spec.uses_teacher:
+                command += ["--alpha", repr(args.alpha), "--teacher", repo_relative(args.teacher)]
+            if spec.command[0] != "benchmarks/sb3_peers.py":
+                command += ["--progress-interval", "30"]
+            runs.append(Run(method, seed, name, command))
+    return runs
+
+
+def is_finished(run: Run, runs_dir: str) -> bool:
+    """A run is finished when it wrote its summary and was made by the same command."""
+    folder = run.folder(runs_dir)
+    command_file = os.path.join(folder, "command.txt")
+    if not (os.path.exists(os.path.join(folder, SUMMARY_FILE)) and os.path.exists(command_file)):
+        return False
+    with open(command_file) as f:
+        return f.read().strip() == " ".join(run.command)
+
+
+def full_command(run: Run, runs_dir: str) -> list:
+    return [sys.executable, *run.command, "--runs-dir", os.path.abspath(runs_dir), "--run-name", run.name]
+
+
+def run_locally(run: Run, runs_dir: str) -> tuple:
+    """(run, return code, log path). The folder is emptied first, so a rerun never mixes with old files."""
+    folder = run.folder(runs_dir)
+    shutil.rmtree(folder, ignore_errors=True)
+    os.makedirs(folder)
+    log_path = os.path.join(folder, "log.txt")
+    with open(log_path, "w") as log:
+        code = subprocess.call(full_command(run, runs_dir), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if code == 0:
+        with open(os.path.join(folder, "command.txt"), "w") as f:
+            f.write(" ".join(run.command) + "\n")
+    return run, code, log_path
+
+
+def remote_run(command: list, run_name: str) -> tuple:
+    """Executed as a Ray task: run one command in a scratch folder, return (code, {file: bytes})."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as scratch:
+        proc = subprocess.run([sys.executable, *command, "--runs-dir", scratch, "--run-name", run_name],
+                              capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        files = {"log.txt": proc.stdout + proc.stderr}
+        folder = os.path.join(scratch, run_name)
+        for dirpath, _, filenames in os.walk(folder):
+            for filename in filenames:
+                path = os.path.join(dirpath, filename)
+                with open(path, "rb") as f:
+                    files[os.path.relpath(path, folder)] = f.read()
+        return proc.returncode, files
+
+
+def run_on_ray(runs: list, args: Args, on_done):
+    """Submit every run as a Ray task (the repo is shipped as the working dir) and write back its files."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--ray needs ray: pip install -e .[ray]")
+    excludes = ["runs/", "results/", ".git/", ".venv/", "*.png"]
+    ray.init(address=args.ray, runtime_env={"working_dir": ROOT, "excludes": excludes}, log_to_driver=False)
+    task = ray.remote(num_cpus=1)(remote_run)
+    pending = {task.remote(run.command, run.name): run for run in runs}
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
+            for ref in ready:
+                run = pending.pop(ref)
+                code, files = ray.get(ref)
+                folder = run.folder(args.runs_dir)
+                shutil.rmtree(folder, ignore_errors=True)
+                for rel, data in files.items():
+                    os.makedirs(os.path.dirname(os.path.join(folder, rel)), exist_ok=True)
+                    with open(os.path.join(folder, rel), "wb") as f:
+                        f.write(data)
+                if code == 0:
+                    with open(os.path.join(folder, "command.txt"), "w") as f:
+                        f.write(" ".join(run.command) + "\n")
+                on_done(run, code, os.path.join(folder, "log.txt"))
+            on_done(None, None, None)
+    finally:
+        ray.shutdown()
+
+
+class Progress:
+    """One line over the whole grid: done, running, failed, elapsed and an estimate of what remains."""
+
+    def __init__(self, total: int, workers: int):
+        self.total, self.workers, self.done, self.failed, self.start = total, workers, 0, [], time.time()
+        self.last_print = 0.0
+
+    def update(self, run=None, code=None, log_path=None):
+        if run is not None:
+            self.done += 1
+            if code != 0:
+                self.failed.append((run.name, log_path))
+                print(f"\nrun {run.name} failed (exit {code}); its log: {log_path}", flush=True)
+        if run is None and time.time() - self.last_print < 10:
+            return
+        self.last_print = time.time()
+        elapsed = time.time() - self.start
+        running = min(self.workers, self.total - self.done)
+        remaining = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        print(f"[reproduce] {self.done}/{self.total} done, {running} running, {len(self.failed)} failed | "
+              f"elapsed {elapsed / 60:5.1f} min | remaining ~{remaining / 60:5.1f} min", flush=True)
+
+
+def run_grid(runs: list, args: Args) -> float:
+    todo = [run for run in runs if not is_finished(run, args.runs_dir)]
+    print(f"{len(runs) - len(todo)} of {len(runs)} runs already finished; running {len(todo)} "
+          f"{'on Ray at ' + args.ray if args.ray else f'with {args.workers} workers'}", flush=True)
+    progress = Progress(len(todo), args.workers)
+    if args.ray:
+        run_on_ray(todo, args, progress.update)
+    else:
+        with ThreadPoolExecutor(max_workers=args.workers) as pool:
+            futures = [pool.submit(run_locally, run, args.runs_dir) for run in todo]
+            while futures:
+                for future in [f for f in futures if f.done()]:
+                    futures.remove(future)
+                    progress.update(*future.result())
+                progress.update()
+                time.sleep(0.5)
+    return time.time() - progress.start
+
+
+# ---------------------------------------------------------------- the report
+
+
+def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
+    folder = run.folder(args.runs_dir)
+    episodes = read_episodes(folder)
+    returns = episodes["return"]
+    solve_episode, solved = episodes_to_solve(returns, args.threshold, args.window)
+    student_steps = int(episodes["global_step"][-1]) if len(returns) else 0
+    with open(os.path.join(folder, SUMMARY_FILE)) as f:
+        summary = json.load(f)
+    return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
+                final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
+                student_env_steps=int(summary.get("global_step", student_steps)),
+                env_steps_with_teacher=int(summary.get("global_step", student_steps)) + (teacher_steps if METHODS[run.method].uses_teacher else 0),
+                sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1))
+
+
+def iqm_with_ci(values: np.ndarray, resamples: int, seed: int = 0):
+    """Interquartile mean and its 95% percentile-bootstrap CI (rliable's definitions; one task, so the
+    stratified bootstrap resamples the runs of that task)."""
+    from scipy import stats
+
+    values = np.asarray(values, float)
+    iqm = stats.trim_mean(values, 0.25)
+    if len(values) < 2:
+        return iqm, (np.nan, np.nan)
+    res = stats.bootstrap((values,), lambda x, axis: stats.trim_mean(x, 0.25, axis=axis), n_resamples=resamples,
+                          confidence_level=0.95, method="percentile", random_state=seed)
+    return iqm, (res.confidence_interval.low, res.confidence_interval.high)
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, resamples: int, seed: int = 0):
+    """P(X > Y) + P(X = Y) / 2 over runs of X and Y (rliable's definition, via Mann-Whitney U), with a
+    95% percentile-bootstrap CI resampling each method's runs."""
+    from scipy import stats
+
+    def poi(a, b, axis=-1):
+        a, b = np.expand_dims(a, -1), np.expand_dims(b, -2)
+        return ((a > b) + 0.5 * (a == b)).mean(axis=(-1, -2))
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    point = stats.mannwhitneyu(x, y).statistic / (len(x) * len(y))
+    res = stats.bootstrap((x, y), poi, n_resamples=resamples, confidence_level=0.95, method="percentile", random_state=seed)
+    return point, (res.confidence_interval.low, res.confidence_interval.high)
+
+
+def fmt_mean_std(values) -> str:
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    return f"{values.mean():.1f} ± {values.std():.1f}" if len(values) else "n/a"
+
+
+def fmt_solve(rows: list) -> str:
+    """Mean ± std of episodes to solve; with censored runs, '>' marks the mean as a lower bound."""
+    values = np.array([r["episodes_to_solve"] for r in rows], float)
+    solved = sum(r["solved"] for r in rows)
+    prefix = "" if solved == len(rows) else ">"
+    return f"{prefix}{values.mean():.0f} ± {values.std():.0f} ({solved}/{len(rows)} solved)"
+
+
+def per_seed_solve(rows: list) -> str:
+    return ", ".join(f"{r['episodes_to_solve']}" if r["solved"] else f">{r['episodes_to_solve']}" for r in rows)
+
+
+def curve_by_episode(folder: str, window: int):
+    returns = read_episodes(folder)["return"]
+    return moving_average(returns, window)
+
+
+def plot_curves(methods: list, runs: list, args: Args, path: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (by_episode, by_step) = plt.subplots(1, 2, figsize=(13, 4.8))
+    grid = np.linspace(0, args.total_timesteps, 200)
+    for method in methods:
+        folders = [r.folder(args.runs_dir) for r in runs if r.method == method]
+        if not folders:
+            continue
+        curves = [curve_by_episode(f, args.window) for f in folders]
+        n = min(len(c) for c in curves)
+        if n:
+            stacked = np.stack([c[:n] for c in curves])
+            x = np.arange(n) + args.window
+            by_episode.plot(x, stacked.mean(0), color=COLORS[method], label=METHODS[method].label)
+            by_episode.fill_between(x, stacked.mean(0) - stacked.std(0), stacked.mean(0) + stacked.std(0), color=COLORS[method], alpha=0.2)
+        step_curves = []
+        for folder in folders:
+            episodes = read_episodes(folder)
+            ma = moving_average(episodes["return"], args.window)
+            if len(ma):
+                steps = episodes["global_step"][args.window - 1:]
+                step_curves.append(np.interp(grid, steps, ma, left=np.nan))
+        if step_curves:
+            stacked = np.stack(step_curves)
+            mean, std = stacked.mean(0), stacked.std(0)
+            by_step.plot(grid, mean, color=COLORS[method], label=METHODS[method].label)
+            by_step.fill_between(grid, mean - std, mean + std, color=COLORS[method], alpha=0.2)
+    for ax, xlabel in ((by_episode, "episode"), (by_step, "environment steps (student)")):
+        ax.axhline(args.threshold, color="teal", linestyle="--", label=f"solved ({args.threshold:g})")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(f"raw return, {args.window}-episode moving average")
+        ax.grid(alpha=0.3)
+    by_episode.set_title(f"LunarLander-v3: mean ± std over {len(args.seeds)} seeds")
+    by_step.set_title(f"by environment steps ({args.total_timesteps:,} per run)")
+    by_episode.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(runs: list, args: Args, grid_seconds: float | None):
+    os.makedirs(args.out_dir, exist_ok=True)
+    finished = [r for r in runs if is_finished(r, args.runs_dir)]
+    unfinished = [r for r in runs if r not in finished]
+    teacher_steps = 0
+    if any(METHODS[r.method].uses_teacher for r in finished):
+        teacher_steps = int(load_teacher(args.teacher)[1]["total_timesteps"])
+    rows = [run_metrics(r, args, teacher_steps) for r in finished]
+    with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])
+        writer.writeheader()
+        writer.writerows(rows)
+
+    methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
+    by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
+    made = provenance()
+    lines = [
+        "# StepScorer reproduction report",
+        "",
+        f"- command: `{made['command']}`",
+        f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
+        f"- grid: {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
+        f"{args.total_timesteps:,} env steps a run, alpha = {args.alpha}, teacher `{args.teacher}`",
+        f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
+        else "- wall time: not measured by this command (report written from finished runs)",
+        "- every return below is the raw environment return; shaped returns are never reported as scores",
+    ]
+    for run in unfinished:
+        log = os.path.join(run.folder(args.runs_dir), "log.txt")
+        lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
+    lines += [
+        "",
+        "## Tables 1 and 2: ours beside the paper's claims (mean ± std over seeds)",
+        "",
+        f"Metric 1, episodes to solve: first episode at which the {args.window}-episode moving average of the raw return "
+        f"reaches {args.threshold:g}; a run that never does counts as its episode count N and shows as `>N` (so `>` marks "
+        f"a mean that is a lower bound). Metric 2: mean raw return over the last {args.window} episodes. Metric 3, "
+        f"stability: std of the {args.window}-episode moving average over the second half of the run's episodes.",
+        "",
+        "| method | episodes to solve | paper | final avg raw return | paper | stability | per-seed episodes to solve |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        rs = by_method[m]
+        spec = METHODS[m]
+        lines.append(f"| {spec.label} | {fmt_solve(rs)} | {spec.paper_solve or '–'} | {fmt_mean_std([r['final_100_return'] for r in rs])} "
+                     f"| {spec.paper_final or '–'} | {fmt_mean_std([r['stability'] for r in rs])} | {per_seed_solve(rs)} |")
+    lines += ["", "## Robust statistics (rliable's definitions, computed with scipy)", "",
+              "| method | IQM final avg raw return [95% CI] | P(method > PPO) on final return [95% CI] | per-seed final avg raw return |",
+              "|---|---|---|---|"]
+    for m in methods:
+        finals = np.array([r["final_100_return"] for r in by_method[m]])
+        iqm, (lo, hi) = iqm_with_ci(finals, args.bootstrap_resamples)
+        poi_text = "–"
+        if m != "ppo" and "ppo" in by_method:
+            baseline = np.array([r["final_100_return"] for r in by_method["ppo"]])
+            poi, (plo, phi) = probability_of_improvement(finals, baseline, args.bootstrap_resamples)
+            poi_text = f"{poi:.2f} [{plo:.2f}, {phi:.2f}]"
+        lines.append(f"| {METHODS[m].label} | {iqm:.1f} [{lo:.1f}, {hi:.1f}] | {poi_text} | {', '.join(f'{x:.1f}' for x in finals)} |")
+    lines += ["", "## Sample cost", "", "| method | student env steps a run | including the teacher's training steps | SPS (mean) |", "|---|---|---|---|"]
+    for m in methods:
+        rs = by_method[m]
+        sps = [r["sps"] for r in rs if r["sps"]]
+        lines.append(f"| {METHODS[m].label} | {rs[0]['student_env_steps']:,} | {rs[0]['env_steps_with_teacher']:,} | {np.mean(sps):.0f} |")
+    curve_methods = [m for m in ("ppo", "prm") if m in methods]
+    if curve_methods:
+        plot_curves(curve_methods, finished, args, os.path.join(args.out_dir, "learning_curves.png"))
+        lines += ["", "## Figure 1 (missing from the paper)", "", "![learning curves](learning_curves.png)"]
+    if len(methods) > len(curve_methods):
+        plot_curves(methods, finished, args, os.path.join(args.out_dir, "learning_curves_all.png"))
+        lines += ["", "All methods:", "", "![learning curves, all methods](learning_curves_all.png)"]
+    report = os.path.join(args.out_dir, "report.md")
+    with open(report, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"report written to {report}")
+    return rows
+
+
+def check_args(args: Args):
+    unknown = [m for m in args.methods if m not in METHODS]
+    if unknown:
+        raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
+    if args.workers < 1 or args.total_timesteps < 1 or not args.seeds:
+        raise UserError("--workers and --total-timesteps must be positive and --seeds not empty")
+    if any(METHODS[m].uses_teacher for m in args.methods):
+        load_teacher(args.teacher)  # refuse a bad teacher before starting dozens of runs
+
+
+def main(args: Args):
+    runs = plan_runs(args)
+    grid_seconds = None if args.report_only else run_grid(runs, args)
+    return write_report(runs, args, grid_seconds)
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    try:
+        check_args(args)
+        main(args)
+    except UserError as e:
+        exit_with_error(str(e))
+    except KeyboardInterrupt:
+        exit_with_error("stopped; finished runs are kept and will not be rerun", 130)
