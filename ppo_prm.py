@@ -20,7 +20,6 @@ import random
 import time
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
@@ -28,10 +27,10 @@ import tyro
 
 from common.checkpoint import provenance
 from common.cli import UserError, exit_with_error, warn
-from common.env import final_observations, finished_episodes, make_vector_env
+from common.env import SameStepEnvs
 from common.evaluate import save_agent
 from common.metrics import EpisodeLog, write_summary
-from common.networks import NumpyMLP, clip_grad_norm_, mlp, sample_categorical
+from common.networks import NumpyMLP, clip_grad_norm_, flatten_parameters, mlp, sample_categorical
 from common.teacher import DEFAULT_TEACHER, load_teacher
 
 SCORES = ("regret", "pbrs", "physics", "regret+physics", "none")
@@ -146,10 +145,10 @@ def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps
     for step in range(num_steps):
         obs[step] = next_obs
         actions[step] = sample_categorical(policy(next_obs), rng)
-        next_obs, rewards[step], terminated[step], truncated[step], info = envs.step(actions[step])
-        if "_final_obs" in info:  # an episode ended: next_obs is already the next episode's first
-            final_obs[step] = final_observations(info, next_obs)
-            episodes += [(step, *episode) for episode in finished_episodes(info)]
+        next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
+        if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
+            final_obs[step] = ended_obs
+            episodes += [(step, *episode) for episode in ended]
     rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
                    final_obs=final_obs, episodes=episodes)
     return rollout, next_obs
@@ -272,8 +271,8 @@ def main(args: Args):
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = make_vector_env(args.env_id, args.num_envs, args.capture_video, os.path.join(run_dir, "videos"))
-    obs_dim, n_actions = int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)
+    envs = SameStepEnvs(args.env_id, args.num_envs, args.capture_video, os.path.join(run_dir, "videos"))
+    obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
     teacher = None
     if args.score in TEACHER_SCORES:  # frozen: eval mode, no gradients (load_teacher sees to it)
         teacher, _ = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)
@@ -285,16 +284,16 @@ def main(args: Args):
     episode_log = EpisodeLog(run_dir, extra_columns=["shaped_return"])
 
     agent = Agent(obs_dim, n_actions, args.hidden_size)
-    # fused Adam: one kernel for all parameters, ~4x cheaper than the per-tensor loop on these tiny nets
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=args.adam_eps, fused=True)
+    # one flat parameter and fused Adam: a single kernel per step, where per-tensor overhead dominates
+    flat_params = flatten_parameters(agent)
+    optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=args.adam_eps, fused=True)
     policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
     rng = np.random.default_rng(args.seed)  # draws the rollout's actions
 
     batch_size = args.num_envs * args.num_steps
     num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
     global_step, start_time, last_print = 0, time.time(), 0.0
-    next_obs, _ = envs.reset(seed=args.seed)
-    envs.action_space.seed(args.seed)
+    next_obs = envs.reset(seed=args.seed)
     shaped_running = np.zeros(args.num_envs)  # shaped return of each env's unfinished episode
 
     try:
@@ -375,9 +374,9 @@ def main(args: Args):
                     entropy_loss = entropy.mean()
                     loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
 
-                    optimizer.zero_grad()
+                    flat_params.grad.zero_()
                     loss.backward()
-                    clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                    clip_grad_norm_([flat_params], args.max_grad_norm)
                     optimizer.step()
                     losses.append(torch.stack([pg_loss, v_loss, entropy_loss]).detach())
                     logratios.append(logratio.detach())

@@ -26,7 +26,7 @@ import tyro
 
 from common.checkpoint import provenance
 from common.cli import UserError, exit_with_error
-from common.env import final_observations, finished_episodes, make_vector_env
+from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
 from common.metrics import EpisodeLog, write_summary
 from common.networks import NumpyMLP
@@ -156,8 +156,8 @@ def main(args: Args):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    envs = make_vector_env(args.env_id, 1)
-    obs_dim, n_actions = int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)
+    envs = SameStepEnvs(args.env_id, 1)
+    obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
 
     from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
 
@@ -173,20 +173,19 @@ def main(args: Args):
     rng = np.random.default_rng(args.seed)
     best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
 
-    obs, _ = envs.reset(seed=args.seed)
-    envs.action_space.seed(args.seed)
+    obs = envs.reset(seed=args.seed)
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
     try:
         for global_step in range(1, args.total_timesteps + 1):
             epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps), global_step)
             if global_step <= args.learning_starts or rng.random() < epsilon:
-                actions = envs.action_space.sample()
+                actions = rng.integers(0, n_actions, envs.num_envs)
             else:
                 actions = acting_q(obs).argmax(-1)
-            next_obs, rewards, terminated, truncated, info = envs.step(actions)
+            next_obs, rewards, terminated, truncated, ended_obs, ended = envs.step(actions)
             # bootstrap past a truncation: store the true final observation and "not terminated"
-            buffer.add(obs, final_observations(info, next_obs), actions, rewards, terminated)
-            for _, raw_return, length in finished_episodes(info):
+            buffer.add(obs, next_obs if ended_obs is None else ended_obs, actions, rewards, terminated)
+            for _, raw_return, length in ended:
                 episode_log.add(global_step, raw_return, length)
                 writer.add_scalar("charts/episodic_return", raw_return, global_step)
                 writer.add_scalar("charts/episodic_length", length, global_step)

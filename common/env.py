@@ -6,56 +6,73 @@ import numpy as np
 from common.cli import UserError
 
 
-def make_env(env_id: str, capture_video: bool = False, video_dir: str = ""):
-    """A thunk building one env; with capture_video the env records episodes to video_dir."""
-
-    def thunk():
-        if capture_video:
-            env = gym.make(env_id, render_mode="rgb_array")
-            env = gym.wrappers.RecordVideo(env, video_dir)
-        else:
-            env = gym.make(env_id)
-        return env
-
-    return thunk
+def make_env(env_id: str, capture_video: bool = False, video_dir: str = "") -> gym.Env:
+    """One env; with capture_video it records episodes to video_dir."""
+    if capture_video:
+        return gym.wrappers.RecordVideo(gym.make(env_id, render_mode="rgb_array"), video_dir)
+    return gym.make(env_id)
 
 
-def make_vector_env(env_id: str, num_envs: int = 1, capture_video: bool = False, video_dir: str = ""):
-    """A SyncVectorEnv that resets a finished sub-env in the same step (AutoresetMode.SAME_STEP).
+class SameStepEnvs:
+    """num_envs copies of an env stepped in turn; an episode that ends is reset in that same step.
 
-    Gymnasium's default (NEXT_STEP) spends one extra step on the reset, whose action is ignored and
-    whose reward is 0; such a step must never enter a training batch. With SAME_STEP every step is a
-    real transition: the returned observation of a finished sub-env is already the next episode's first,
-    and the true last observation comes in info["final_obs"] (needed to bootstrap truncated episodes).
-    RecordEpisodeStatistics wraps the raw env rewards, so info["episode"] is always the raw return.
+    This is what Gymnasium's SyncVectorEnv does with AutoresetMode.SAME_STEP: every step is a real
+    transition, and the true last observation of an episode is handed over apart, to bootstrap a
+    truncated one. (Gymnasium's default, NEXT_STEP, spends one extra step on each reset, whose action
+    is ignored and whose reward is 0; such a step must never enter a training batch.) Done here in a
+    plain loop because the vector env and its statistics wrapper cost ~24 us a step, almost as much as
+    LunarLander's own physics, and a tenth of a whole PPO step. Returns are summed from the env's own
+    rewards, so the episodes reported are always raw returns.
     """
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as e:
-        raise UserError(f"unknown environment {env_id!r} ({e})")
-    envs = gym.vector.SyncVectorEnv(
-        [make_env(env_id, capture_video and i == 0, video_dir) for i in range(num_envs)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-    )
-    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
-    if not isinstance(envs.single_action_space, gym.spaces.Discrete):
-        raise UserError(f"{env_id} has a {type(envs.single_action_space).__name__} action space; only Discrete is supported")
-    return envs
 
+    def __init__(self, env_id: str, num_envs: int = 1, capture_video: bool = False, video_dir: str = ""):
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as e:
+            raise UserError(f"unknown environment {env_id!r} ({e})")
+        self.envs = [make_env(env_id, capture_video and i == 0, video_dir) for i in range(num_envs)]
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        if not isinstance(self.single_action_space, gym.spaces.Discrete):
+            raise UserError(f"{env_id} has a {type(self.single_action_space).__name__} action space; only Discrete is supported")
+        self.obs_dim = int(np.prod(self.single_observation_space.shape))
+        self.returns, self.lengths = np.zeros(num_envs), np.zeros(num_envs, np.int64)
 
-def final_observations(info: dict, next_obs: np.ndarray) -> np.ndarray:
-    """The true next observation of every sub-env: info["final_obs"] where an episode just ended."""
-    if "_final_obs" not in info:
-        return next_obs
-    true_next = next_obs.copy()
-    for i in np.flatnonzero(info["_final_obs"]):
-        true_next[i] = info["final_obs"][i]
-    return true_next
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """First observations, shape (num_envs, obs_dim); env i is seeded with seed + i."""
+        self.returns[:], self.lengths[:] = 0.0, 0
+        return np.stack([env.reset(seed=None if seed is None else seed + i)[0] for i, env in enumerate(self.envs)]).astype(np.float32)
 
+    def step(self, actions: np.ndarray):
+        """(next_obs, rewards, terminated, truncated, final_obs, episodes).
 
-def finished_episodes(info: dict):
-    """(index, raw return, length) of each sub-env whose episode ended this step."""
-    if "_episode" not in info:
-        return []
-    stats = info["episode"]
-    return [(int(i), float(stats["r"][i]), int(stats["l"][i])) for i in np.flatnonzero(info["_episode"])]
+        next_obs of an env whose episode just ended is already the next episode's first observation;
+        final_obs is then the true next observation of every env (None when no episode ended), and
+        episodes lists (env index, raw return, length) of each episode that ended.
+        """
+        n = self.num_envs
+        next_obs = np.empty((n, self.obs_dim), np.float32)
+        rewards, terminated, truncated = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, bool)
+        last_obs, episodes = {}, []
+        for i, env in enumerate(self.envs):
+            obs, reward, terminated[i], truncated[i], _ = env.step(int(actions[i]))
+            rewards[i] = reward
+            self.returns[i] += reward
+            self.lengths[i] += 1
+            if terminated[i] or truncated[i]:
+                last_obs[i] = obs
+                episodes.append((i, float(self.returns[i]), int(self.lengths[i])))
+                self.returns[i], self.lengths[i] = 0.0, 0
+                obs, _ = env.reset()
+            next_obs[i] = obs
+        final_obs = None
+        if last_obs:
+            final_obs = next_obs.copy()
+            for i, obs in last_obs.items():
+                final_obs[i] = obs
+        return next_obs, rewards, terminated, truncated, final_obs, episodes
+
+    def close(self):
+        for env in self.envs:
+            env.close()

@@ -7,7 +7,7 @@ import torch.nn as nn
 
 import ppo_baseline
 import ppo_prm
-from common.env import make_vector_env
+from common.env import SameStepEnvs
 from common.networks import NumpyMLP, mlp
 from tests.helpers import CounterEnv  # noqa: F401  (registers Counter-v0)
 
@@ -70,8 +70,8 @@ class ValueIsTime(nn.Module):
 
 
 def counter_rollout(script, num_steps=15):  # 5 + 3 + 5 steps, then 2 of an episode the rollout cuts
-    envs = make_vector_env("Counter-v0")
-    next_obs, _ = envs.reset(seed=0)
+    envs = SameStepEnvs("Counter-v0")
+    next_obs = envs.reset(seed=0)
     policy = NumpyMLP(mlp(2, [4], 2))
     rollout, next_obs = script.collect_rollout(envs, policy, np.random.default_rng(0), next_obs, num_steps)
     return rollout, next_obs
@@ -107,3 +107,34 @@ def test_truncation_bootstraps_from_final_observation_termination_does_not(scrip
         elif k + 1 < len(values):
             assert next_values[k, 0] == values[k + 1, 0]
     assert next_obs[0, 0] == 2.0 and next_values[-1, 0] == 2.0  # the cut episode bootstraps from V(next_obs)
+
+
+def test_flat_parameters_train_exactly_like_separate_ones():
+    """flatten_parameters is a speed device only: same init, same minibatches -> the same weights."""
+    from common.networks import clip_grad_norm_, flatten_parameters
+
+    torch.manual_seed(0)
+    separate = ppo_baseline.Agent(8, 4)
+    flat_agent = ppo_baseline.Agent(8, 4)
+    flat_agent.load_state_dict(separate.state_dict())
+    initial = {k: v.clone() for k, v in separate.state_dict().items()}
+    flat = flatten_parameters(flat_agent)
+    opt_separate = torch.optim.Adam(separate.parameters(), lr=1e-2, eps=1e-5)
+    opt_flat = torch.optim.Adam([flat], lr=1e-2, eps=1e-5, fused=True)
+    for _ in range(20):
+        obs, actions, target = torch.randn(64, 8), torch.randint(0, 4, (64,)), torch.randn(64)
+        for agent, opt in ((separate, opt_separate), (flat_agent, opt_flat)):
+            logprob, entropy = agent.log_prob_and_entropy(obs, actions)
+            loss = -logprob.mean() - 0.01 * entropy.mean() + ((agent.get_value(obs) - target) ** 2).mean()
+            if agent is separate:
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+            else:
+                flat.grad.zero_()
+                loss.backward()
+                clip_grad_norm_([flat], 0.5)
+            opt.step()
+    for (name, a), b in zip(separate.state_dict().items(), flat_agent.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
+    assert not torch.equal(flat_agent.state_dict()["actor.0.weight"], initial["actor.0.weight"])  # it did train
