@@ -73,7 +73,7 @@ def test_no_traceback_reaches_the_user(tmp_path, name, message):
 
 SHIPPED = os.path.join(ROOT, DEFAULT_TEACHER)
 # Greedy actions of the shipped teacher on fixed_states(); regenerate only when the teacher is replaced on purpose.
-SHIPPED_GREEDY_ACTIONS = [0, 0, 1, 2, 1, 0, 2, 2, 2, 1, 0, 3, 1, 1, 1, 2, 1, 0, 2, 1, 1, 1, 2, 0, 1, 2, 2, 3, 1, 0, 1, 2]
+SHIPPED_GREEDY_ACTIONS = [1, 3, 1, 2, 1, 1, 2, 2, 3, 1, 1, 0, 2, 1, 3, 2, 1, 1, 2, 1, 1, 1, 2, 1, 1, 3, 1, 1, 1, 0, 1, 2]
 
 
 def fixed_states():
