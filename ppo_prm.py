@@ -30,7 +30,7 @@ from common.cli import UserError, exit_with_error, warn
 from common.env import SameStepEnvs
 from common.evaluate import save_agent
 from common.metrics import EpisodeLog, write_summary
-from common.networks import NumpyMLP, clip_grad_norm_, flatten_parameters, mlp, sample_categorical
+from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.teacher import DEFAULT_TEACHER, load_teacher
 
 SCORES = ("regret", "pbrs", "physics", "regret+physics", "none")
@@ -284,9 +284,8 @@ def main(args: Args):
     episode_log = EpisodeLog(run_dir, extra_columns=["shaped_return"])
 
     agent = Agent(obs_dim, n_actions, args.hidden_size)
-    # one flat parameter and fused Adam: a single kernel per step, where per-tensor overhead dominates
-    flat_params = flatten_parameters(agent)
-    optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=args.adam_eps, fused=True)
+    # torch.optim.Adam's update with clip_grad_norm_ before it, on one flat tensor: see FlatAdam for why
+    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps, max_grad_norm=args.max_grad_norm)
     policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
     rng = np.random.default_rng(args.seed)  # draws the rollout's actions
 
@@ -299,7 +298,7 @@ def main(args: Args):
     try:
         for iteration in range(1, num_iterations + 1):
             if args.anneal_lr:
-                optimizer.param_groups[0]["lr"] = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+                optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps)
             values, next_values = next_state_values(agent, rollout, next_obs)
@@ -374,10 +373,9 @@ def main(args: Args):
                     entropy_loss = entropy.mean()
                     loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
 
-                    flat_params.grad.zero_()
+                    optimizer.zero_grad()
                     loss.backward()
-                    clip_grad_norm_([flat_params], args.max_grad_norm)
-                    optimizer.step()
+                    optimizer.step()  # clips the gradient's global norm to max_grad_norm, then steps
                     losses.append(torch.stack([pg_loss, v_loss, entropy_loss]).detach())
                     logratios.append(logratio.detach())
 
@@ -391,7 +389,7 @@ def main(args: Args):
             var_returns = np.var(returns)
             explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
             sps = int(global_step / (time.time() - start_time))
-            writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
+            writer.add_scalar("charts/learning_rate", optimizer.lr, global_step)
             writer.add_scalar("losses/value_loss", v_loss, global_step)
             writer.add_scalar("losses/policy_loss", pg_loss, global_step)
             writer.add_scalar("losses/entropy", entropy_loss, global_step)

@@ -370,7 +370,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None):
         f"- command: `{made['command']}`",
         f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
         f"- grid: {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
-        f"{args.total_timesteps:,} env steps a run, alpha = {args.alpha}, teacher `{args.teacher}`",
+        f"{args.total_timesteps:,} env steps a run" + (f", alpha = {args.alpha}, teacher `{repo_relative(args.teacher)}`" if teacher_steps else ""),
         f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
         else "- wall time: not measured by this command (report written from finished runs)",
         "- every return below is the raw environment return; shaped returns are never reported as scores",
@@ -415,7 +415,8 @@ def write_report(runs: list, args: Args, grid_seconds: float | None):
     curve_methods = [m for m in ("ppo", "prm") if m in methods]
     if curve_methods:
         plot_curves(curve_methods, finished, args, os.path.join(args.out_dir, "learning_curves.png"))
-        lines += ["", "## Figure 1 (missing from the paper)", "", "![learning curves](learning_curves.png)"]
+        title = "Figure 1 (missing from the paper): PPO vs PPO + PRM" if len(curve_methods) == 2 else "Learning curves"
+        lines += ["", f"## {title}", "", "![learning curves](learning_curves.png)"]
     if len(methods) > len(curve_methods):
         plot_curves(methods, finished, args, os.path.join(args.out_dir, "learning_curves_all.png"))
         lines += ["", "All methods:", "", "![learning curves, all methods](learning_curves_all.png)"]

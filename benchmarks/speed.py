@@ -23,7 +23,9 @@ SUITES = {
     # name: [(label, command)]; the first entry is the peer every ratio is against
     "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo"]),
             ("ppo_baseline.py", ["ppo_baseline.py"]),
-            ("ppo_prm.py (regret)", ["ppo_prm.py", "--score", "regret"])],
+            # alpha 0: the baseline's very trajectory with all of PRM's computation, so the SPS gap is PRM's cost alone
+            ("ppo_prm.py (regret, alpha 0)", ["ppo_prm.py", "--score", "regret", "--alpha", "0"]),
+            ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret"])],
     "dqn": [("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
             ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"])],
 }
@@ -78,8 +80,9 @@ def main(args: Args):
         lines.append(f"| {label} | {sps:.0f} | {sps / peer_sps:.2f}x | {peak:.0f} |")
     if args.suite == "ppo":
         base = statistics.median(r["sps"] for r in results["ppo_baseline.py"])
-        prm = statistics.median(r["sps"] for r in results["ppo_prm.py (regret)"])
-        lines += ["", f"PRM's cost: ppo_prm.py runs at {prm / base:.1%} of ppo_baseline.py's SPS ({1 - prm / base:+.1%} slower)."]
+        prm = statistics.median(r["sps"] for r in results["ppo_prm.py (regret, alpha 0)"])
+        lines += ["", f"PRM's cost: with alpha 0 (same trajectory as the baseline) ppo_prm.py runs at {prm / base:.1%} of "
+                  "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too."]
     text = "\n".join(lines)
     print("\n" + text)
     if args.out:

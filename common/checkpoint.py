@@ -22,7 +22,7 @@ FORMAT = "stepscorer"
 def save_checkpoint(path: str, kind: str, meta: dict, state_dict: dict):
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp{os.getpid()}"
-    # clone: a parameter that is a view (see flatten_parameters) would otherwise save its whole storage
+    # clone: a parameter that is a view (see FlatAdam) would otherwise save its whole storage
     payload = {"format": FORMAT, "kind": kind, "meta": meta, "state_dict": {k: v.detach().clone() for k, v in state_dict.items()}}
     torch.save(payload, tmp)
     os.replace(tmp, path)

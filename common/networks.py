@@ -1,4 +1,6 @@
-"""The small MLPs every script builds, and the Q-network of the teacher."""
+"""The small MLPs the scripts build, a numpy view of one for acting, and the PPO optimizer."""
+
+import math
 
 import numpy as np
 import torch
@@ -60,33 +62,41 @@ def sample_categorical(logits: np.ndarray, rng: np.random.Generator) -> np.ndarr
     return (u > cdf).sum(-1)
 
 
-def clip_grad_norm_(parameters, max_norm: float) -> torch.Tensor:
-    """torch.nn.utils.clip_grad_norm_ (L2, same scaling) in three foreach calls.
 
-    The library version spends most of its ~70 us sorting tensors by device and dtype, which matters
-    when it runs 320 times a rollout on a net this small.
+class FlatAdam:
+    """Adam over all of a module's parameters held in one flat tensor, clipping the gradient's global
+    norm before each step.
+
+    The update is torch.optim.Adam's (no weight decay, no amsgrad) after nn.utils.clip_grad_norm_'s; a
+    test holds the two equal. It is written out because on these 64-64 nets torch.optim's per-call
+    bookkeeping, per-tensor clipping and zeroing cost ~140 us of a ~950 us PPO minibatch step; on one
+    flat tensor the same work is nine operations. Each parameter becomes a view into the flat tensor
+    and each .grad a view into its gradient, which backward fills in place.
     """
-    grads = [p.grad for p in parameters if p.grad is not None]
-    total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    torch._foreach_mul_(grads, (max_norm / (total_norm + 1e-6)).clamp(max=1.0))
-    return total_norm
 
+    def __init__(self, module: nn.Module, lr: float, eps: float = 1e-8, betas=(0.9, 0.999), max_grad_norm: float | None = None):
+        params = list(module.parameters())
+        self.flat = torch.cat([p.detach().reshape(-1) for p in params]).requires_grad_()
+        self.flat.grad = torch.zeros_like(self.flat)
+        offset = 0
+        for p in params:
+            p.data = self.flat.data[offset : offset + p.numel()].view_as(p)
+            p.grad = self.flat.grad[offset : offset + p.numel()].view_as(p)
+            offset += p.numel()
+        self.lr, self.eps, self.betas, self.max_grad_norm = lr, eps, betas, max_grad_norm
+        self.exp_avg, self.exp_avg_sq, self.steps = torch.zeros_like(self.flat), torch.zeros_like(self.flat), 0
 
-def flatten_parameters(module: nn.Module) -> nn.Parameter:
-    """Move all of module's parameters into one contiguous tensor, and their gradients into another.
+    def zero_grad(self):
+        self.flat.grad.zero_()  # in place: the parameters' .grad are views of it
 
-    Each parameter becomes a view into the returned flat parameter and each .grad a view into its .grad,
-    which backward fills in place. Adam, gradient clipping and zeroing then touch one tensor instead of
-    one per layer: ~120 us saved of a ~950 us PPO minibatch step on these 64-64 nets. Zero the gradient
-    with flat.grad.zero_() (optimizer.zero_grad() would set it to None and break the views).
-    """
-    params = list(module.parameters())
-    flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
-    flat.grad = torch.zeros_like(flat)
-    offset = 0
-    for p in params:
-        n = p.numel()
-        p.data = flat.data[offset : offset + n].view_as(p)
-        p.grad = flat.grad[offset : offset + n].view_as(p)
-        offset += n
-    return flat
+    def step(self):
+        grad = self.flat.grad
+        with torch.no_grad():
+            if self.max_grad_norm is not None:
+                grad.mul_((self.max_grad_norm / (grad.norm() + 1e-6)).clamp(max=1.0))
+            beta1, beta2 = self.betas
+            self.steps += 1
+            self.exp_avg.lerp_(grad, 1 - beta1)
+            self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            denom = (self.exp_avg_sq.sqrt() / math.sqrt(1 - beta2**self.steps)).add_(self.eps)
+            self.flat.addcdiv_(self.exp_avg, denom, value=-self.lr / (1 - beta1**self.steps))

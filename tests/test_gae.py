@@ -109,32 +109,30 @@ def test_truncation_bootstraps_from_final_observation_termination_does_not(scrip
     assert next_obs[0, 0] == 2.0 and next_values[-1, 0] == 2.0  # the cut episode bootstraps from V(next_obs)
 
 
-def test_flat_parameters_train_exactly_like_separate_ones():
-    """flatten_parameters is a speed device only: same init, same minibatches -> the same weights."""
-    from common.networks import clip_grad_norm_, flatten_parameters
+def test_flat_adam_trains_exactly_like_torch_adam_with_clipping():
+    """FlatAdam is a speed device only: same init, same minibatches -> the same weights as torch's."""
+    from common.networks import FlatAdam
 
     torch.manual_seed(0)
-    separate = ppo_baseline.Agent(8, 4)
-    flat_agent = ppo_baseline.Agent(8, 4)
-    flat_agent.load_state_dict(separate.state_dict())
-    initial = {k: v.clone() for k, v in separate.state_dict().items()}
-    flat = flatten_parameters(flat_agent)
-    opt_separate = torch.optim.Adam(separate.parameters(), lr=1e-2, eps=1e-5)
-    opt_flat = torch.optim.Adam([flat], lr=1e-2, eps=1e-5, fused=True)
+    reference, flat_agent = ppo_baseline.Agent(8, 4), ppo_baseline.Agent(8, 4)
+    flat_agent.load_state_dict(reference.state_dict())
+    initial = {k: v.clone() for k, v in reference.state_dict().items()}
+    torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2, eps=1e-5)
+    flat_adam = FlatAdam(flat_agent, lr=1e-2, eps=1e-5, max_grad_norm=0.5)
     for _ in range(20):
         obs, actions, target = torch.randn(64, 8), torch.randint(0, 4, (64,)), torch.randn(64)
-        for agent, opt in ((separate, opt_separate), (flat_agent, opt_flat)):
+        for agent in (reference, flat_agent):
             logprob, entropy = agent.log_prob_and_entropy(obs, actions)
             loss = -logprob.mean() - 0.01 * entropy.mean() + ((agent.get_value(obs) - target) ** 2).mean()
-            if agent is separate:
-                opt.zero_grad()
+            if agent is reference:
+                torch_adam.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+                torch_adam.step()
             else:
-                flat.grad.zero_()
+                flat_adam.zero_grad()
                 loss.backward()
-                clip_grad_norm_([flat], 0.5)
-            opt.step()
-    for (name, a), b in zip(separate.state_dict().items(), flat_agent.state_dict().values()):
+                flat_adam.step()
+    for (name, a), b in zip(reference.state_dict().items(), flat_agent.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
     assert not torch.equal(flat_agent.state_dict()["actor.0.weight"], initial["actor.0.weight"])  # it did train
