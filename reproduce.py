@@ -249,7 +249,8 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
                 student_env_steps=int(summary.get("global_step", student_steps)),
                 env_steps_with_teacher=int(summary.get("global_step", student_steps)) + (teacher_steps if METHODS[run.method].uses_teacher else 0),
-                sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1))
+                sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),
+                code_version=summary.get("code_version", "unknown"))
 
 
 def iqm_with_ci(values: np.ndarray, resamples: int, seed: int = 0):
@@ -374,6 +375,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None):
         f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
         else "- wall time: not measured by this command (report written from finished runs)",
         "- every return below is the raw environment return; shaped returns are never reported as scores",
+        f"- the runs were made by code version(s): {', '.join(sorted({f'`{r['code_version']}`' for r in rows}))}",
     ]
     for run in unfinished:
         log = os.path.join(run.folder(args.runs_dir), "log.txt")

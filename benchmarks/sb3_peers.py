@@ -21,6 +21,7 @@ import tyro  # noqa: E402
 
 import ppo_baseline  # noqa: E402
 import train_teacher  # noqa: E402
+from common.checkpoint import provenance  # noqa: E402
 from common.metrics import EpisodeLog, write_summary  # noqa: E402
 
 
@@ -63,6 +64,7 @@ def main(args: Args):
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(args.threads)
+    made_by = provenance()
     run_name = args.run_name or f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}"
     run_dir = os.path.join(args.runs_dir, run_name)
     os.makedirs(run_dir, exist_ok=True)
@@ -79,7 +81,8 @@ def main(args: Args):
         log.add(int(step), float(raw_return), int(length))
     log.close()
     write_summary(run_dir, dict(args=vars(args), global_step=int(model.num_timesteps), episodes=len(log.returns),
-                                final_100_mean_return=log.recent_mean(), sps=int(model.num_timesteps / seconds), seconds=seconds))
+                                final_100_mean_return=log.recent_mean(), sps=int(model.num_timesteps / seconds), seconds=seconds,
+                                **made_by))
     print(f"sb3 {args.algo} seed {args.seed}: {model.num_timesteps} steps at {int(model.num_timesteps / seconds)} SPS, "
           f"final-100 mean raw return {log.recent_mean():.1f}")
 
