@@ -375,7 +375,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None):
         f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
         else "- wall time: not measured by this command (report written from finished runs)",
         "- every return below is the raw environment return; shaped returns are never reported as scores",
-        f"- the runs were made by code version(s): {', '.join(sorted({f'`{r['code_version']}`' for r in rows}))}",
+        "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
     ]
     for run in unfinished:
         log = os.path.join(run.folder(args.runs_dir), "log.txt")
