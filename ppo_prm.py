@@ -26,7 +26,7 @@ import torch.nn as nn
 import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, exit_with_error, warn
+from common.cli import UserError, run_command, warn
 from common.env import SameStepEnvs
 from common.evaluate import save_agent
 from common.metrics import EpisodeLog, write_summary
@@ -416,11 +416,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    args = tyro.cli(Args)
-    try:
-        check_args(args)
-        main(args)
-    except UserError as e:
-        exit_with_error(str(e))
-    except KeyboardInterrupt:
-        exit_with_error("stopped; what was logged so far is kept in its run folder", 130)
+    run_command(main, tyro.cli(Args), check_args, "stopped; what was logged so far is kept in its run folder")

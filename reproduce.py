@@ -25,7 +25,7 @@ import numpy as np
 import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, exit_with_error
+from common.cli import UserError, run_command
 from common.metrics import SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability
 from common.teacher import DEFAULT_TEACHER, load_teacher
 
@@ -446,11 +446,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    args = tyro.cli(Args)
-    try:
-        check_args(args)
-        main(args)
-    except UserError as e:
-        exit_with_error(str(e))
-    except KeyboardInterrupt:
-        exit_with_error("stopped; finished runs are kept and will not be rerun", 130)
+    run_command(main, tyro.cli(Args), check_args, "stopped; finished runs are kept and will not be rerun")

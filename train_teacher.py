@@ -25,7 +25,7 @@ import torch.nn.functional as F
 import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, exit_with_error
+from common.cli import UserError, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
 from common.metrics import EpisodeLog, write_summary
@@ -148,6 +148,8 @@ def evaluate_file(path: str, episodes: int):
 
 
 def main(args: Args):
+    if args.evaluate:
+        return evaluate_file(args.evaluate, args.test_episodes)
     run_name = args.run_name or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
     run_dir = os.path.join(args.runs_dir, run_name)
     save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
@@ -243,14 +245,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    args = tyro.cli(Args)
-    try:
-        check_args(args)
-        if args.evaluate:
-            evaluate_file(args.evaluate, args.test_episodes)
-        else:
-            main(args)
-    except UserError as e:
-        exit_with_error(str(e))
-    except KeyboardInterrupt:
-        exit_with_error("stopped; what was logged so far is kept in its run folder", 130)
+    run_command(main, tyro.cli(Args), check_args, "stopped; what was logged so far is kept in its run folder")

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from common.checkpoint import load_checkpoint, save_checkpoint
-from common.cli import UserError, exit_with_error
+from common.cli import run_command
 from common.networks import mlp
 
 # Far from the seeds training uses (42 ... 1000), so evaluation episodes are not training episodes.
@@ -75,13 +75,13 @@ class Args:
     """seed of the first evaluation episode (episode i uses seed + i)"""
 
 
+def main(args: Args):
+    actor, meta = load_agent_actor(args.agent)
+    returns, _ = evaluate_policy(lambda obs: actor(obs).argmax(-1).item(), meta["env_id"], args.episodes, args.seed)
+    print(summarize_returns(returns))
+
+
 if __name__ == "__main__":
     import tyro
 
-    args = tyro.cli(Args)
-    try:
-        actor, meta = load_agent_actor(args.agent)
-    except UserError as e:
-        exit_with_error(str(e))
-    returns, _ = evaluate_policy(lambda obs: actor(obs).argmax(-1).item(), meta["env_id"], args.episodes, args.seed)
-    print(summarize_returns(returns))
+    run_command(main, tyro.cli(Args))

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import ppo_baseline
-import ppo_prm
 import train_teacher
 from common.evaluate import evaluate_policy, load_agent_actor
 from common.metrics import read_episodes
