@@ -349,7 +349,7 @@ def plot_curves(methods: list, runs: list, args: Args, path: str):
     plt.close(fig)
 
 
-def write_report(runs: list, args: Args, grid_seconds: float | None):
+def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
     os.makedirs(args.out_dir, exist_ok=True)
     finished = [r for r in runs if is_finished(r, args.runs_dir)]
     unfinished = [r for r in runs if r not in finished]
@@ -364,7 +364,6 @@ def write_report(runs: list, args: Args, grid_seconds: float | None):
 
     methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
     by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
-    made = provenance()
     lines = [
         "# StepScorer reproduction report",
         "",
@@ -440,9 +439,10 @@ def check_args(args: Args):
 
 
 def main(args: Args):
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this report
     runs = plan_runs(args)
     grid_seconds = None if args.report_only else run_grid(runs, args)
-    return write_report(runs, args, grid_seconds)
+    return write_report(runs, args, grid_seconds, made_by)
 
 
 if __name__ == "__main__":

@@ -56,11 +56,13 @@ def check_env_match(meta: dict, path: str, kind: str, env_id: str, obs_dim: int,
 
 
 def provenance() -> dict:
-    """The command line and the code version (git commit, '+dirty' if modified) that made a file."""
+    """The command line and the code version (git commit, '+dirty' if code was modified) that made a file."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
+        # dirty means changed code or teacher; outputs (results/) and docs do not change what a run does
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "*.py", "pyproject.toml", "teachers"],
+                               cwd=root, capture_output=True, text=True, timeout=5).stdout.strip()
         version = (commit or "unknown") + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         version = "unknown"

@@ -1,5 +1,6 @@
-"""How scripts refuse bad input: one line on stderr and a non-zero exit, never a traceback."""
+"""How scripts refuse bad input and stop: one line on stderr and a non-zero exit, never a traceback."""
 
+import signal
 import sys
 
 
@@ -17,7 +18,9 @@ def warn(message: str):
 
 
 def run_command(main, args, check_args=None, stopped_message: str = "stopped"):
-    """Run main(args) as a command: bad input (UserError) and Ctrl-C each end in one line, not a traceback."""
+    """Run main(args) as a command: bad input (UserError) and a stop (Ctrl-C, or SIGTERM as from kill or a
+    scheduler) each end in one line, not a traceback; a stop unwinds, so logs are flushed and closed."""
+    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     try:
         if check_args is not None:
             check_args(args)
@@ -26,3 +29,7 @@ def run_command(main, args, check_args=None, stopped_message: str = "stopped"):
         exit_with_error(str(e))
     except KeyboardInterrupt:
         exit_with_error(stopped_message, 130)
+
+
+def _raise_keyboard_interrupt(signum, frame):
+    raise KeyboardInterrupt

@@ -93,20 +93,23 @@ def test_teacher_smoke_run_writes_a_loadable_teacher(tmp_path):
     assert "command" in meta and "code_version" in meta
 
 
-def test_a_stopped_run_keeps_what_it_logged(tmp_path):
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_a_stopped_run_keeps_what_it_logged(tmp_path, stop):
     import signal
     import subprocess
     import sys
     import time
 
+    # a shell's background jobs inherit SIGINT ignored; a user's Ctrl-C arrives with it at its default
+    restore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
     proc = subprocess.Popen([sys.executable, "ppo_baseline.py", "--total-timesteps", "1000000", "--num-steps", "256",
                              "--update-epochs", "1", "--runs-dir", str(tmp_path), "--run-name", "stopped"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
     episodes_file = tmp_path / "stopped" / "episodes.csv"
     deadline = time.time() + 120
     while time.time() < deadline and (not episodes_file.exists() or len(episodes_file.read_text().splitlines()) < 10):
         time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, stop))
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130 and stderr.strip().startswith("error: stopped;") and "Traceback" not in stderr
     assert len(read_episodes(str(tmp_path / "stopped"))["return"]) >= 9
