@@ -155,7 +155,7 @@ def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps
 
 
 def next_state_values(agent: Agent, rollout: dict, next_obs: np.ndarray):
-    """(V(s_t), V(s_{t+1})) for the whole rollout in two batched critic calls.
+    """(V(s_t), V(s_{t+1})) for the whole rollout in batched critic calls (two, three with truncations).
 
     V(s_{t+1}) is 0 where the episode terminated, and the value of the final observation where it was
     truncated (the time limit is not part of the task, so the return goes on past it).

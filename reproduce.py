@@ -242,13 +242,13 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
     episodes = read_episodes(folder)
     returns = episodes["return"]
     solve_episode, solved = episodes_to_solve(returns, args.threshold, args.window)
-    student_steps = int(episodes["global_step"][-1]) if len(returns) else 0
     with open(os.path.join(folder, SUMMARY_FILE)) as f:
         summary = json.load(f)
+    student_steps = int(summary["global_step"])
     return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
-                student_env_steps=int(summary.get("global_step", student_steps)),
-                env_steps_with_teacher=int(summary.get("global_step", student_steps)) + (teacher_steps if METHODS[run.method].uses_teacher else 0),
+                student_env_steps=student_steps,
+                env_steps_with_teacher=student_steps + (teacher_steps if METHODS[run.method].uses_teacher else 0),
                 sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),
                 code_version=summary.get("code_version", "unknown"))
 
@@ -300,9 +300,12 @@ def per_seed_solve(rows: list) -> str:
     return ", ".join(f"{r['episodes_to_solve']}" if r["solved"] else f">{r['episodes_to_solve']}" for r in rows)
 
 
-def curve_by_episode(folder: str, window: int):
-    returns = read_episodes(folder)["return"]
-    return moving_average(returns, window)
+def plot_band(ax, x, curves: list, method: str):
+    """Mean ± std over seeds of curves sampled at x."""
+    stacked = np.stack(curves)
+    mean, std = stacked.mean(0), stacked.std(0)
+    ax.plot(x, mean, color=COLORS[method], label=METHODS[method].label)
+    ax.fill_between(x, mean - std, mean + std, color=COLORS[method], alpha=0.2)
 
 
 def plot_curves(methods: list, runs: list, args: Args, path: str):
@@ -314,28 +317,18 @@ def plot_curves(methods: list, runs: list, args: Args, path: str):
     fig, (by_episode, by_step) = plt.subplots(1, 2, figsize=(13, 4.8))
     grid = np.linspace(0, args.total_timesteps, 200)
     for method in methods:
-        folders = [r.folder(args.runs_dir) for r in runs if r.method == method]
-        if not folders:
-            continue
-        curves = [curve_by_episode(f, args.window) for f in folders]
-        n = min(len(c) for c in curves)
-        if n:
-            stacked = np.stack([c[:n] for c in curves])
-            x = np.arange(n) + args.window
-            by_episode.plot(x, stacked.mean(0), color=COLORS[method], label=METHODS[method].label)
-            by_episode.fill_between(x, stacked.mean(0) - stacked.std(0), stacked.mean(0) + stacked.std(0), color=COLORS[method], alpha=0.2)
-        step_curves = []
-        for folder in folders:
-            episodes = read_episodes(folder)
-            ma = moving_average(episodes["return"], args.window)
+        by_episode_curves, by_step_curves = [], []
+        for run in (r for r in runs if r.method == method):
+            episodes = read_episodes(run.folder(args.runs_dir))
+            ma = moving_average(episodes["return"], args.window)  # ma[k] ends at episode k + window
+            by_episode_curves.append(ma)
             if len(ma):
-                steps = episodes["global_step"][args.window - 1:]
-                step_curves.append(np.interp(grid, steps, ma, left=np.nan))
-        if step_curves:
-            stacked = np.stack(step_curves)
-            mean, std = stacked.mean(0), stacked.std(0)
-            by_step.plot(grid, mean, color=COLORS[method], label=METHODS[method].label)
-            by_step.fill_between(grid, mean - std, mean + std, color=COLORS[method], alpha=0.2)
+                by_step_curves.append(np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan))
+        n = min((len(c) for c in by_episode_curves), default=0)  # by episode: up to the shortest run
+        if n:
+            plot_band(by_episode, np.arange(n) + args.window, [c[:n] for c in by_episode_curves], method)
+        if by_step_curves:
+            plot_band(by_step, grid, by_step_curves, method)
     for ax, xlabel in ((by_episode, "episode"), (by_step, "environment steps (student)")):
         ax.axhline(args.threshold, color="teal", linestyle="--", label=f"solved ({args.threshold:g})")
         ax.set_xlabel(xlabel)

@@ -26,7 +26,6 @@ def mlp(in_dim: int, hidden_sizes, out_dim: int, activation=nn.Tanh, out_gain: f
     return nn.Sequential(*layers)
 
 
-
 class NumpyMLP:
     """A numpy view of an nn.Sequential of Linear/Tanh/ReLU layers, for acting one step at a time.
 
@@ -60,7 +59,6 @@ def sample_categorical(logits: np.ndarray, rng: np.random.Generator) -> np.ndarr
     cdf = np.exp(logits - logits.max(-1, keepdims=True)).cumsum(-1)
     u = rng.random((len(logits), 1)) * cdf[:, -1:]
     return (u > cdf).sum(-1)
-
 
 
 class FlatAdam:
