@@ -121,9 +121,10 @@ def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps
     terminated = np.zeros((num_steps, num_envs), bool)
     truncated = np.zeros((num_steps, num_envs), bool)
     episodes = []
+    gumbel_noise = rng.gumbel(size=(num_steps, num_envs, envs.single_action_space.n))  # one draw per rollout
     for step in range(num_steps):
         obs[step] = next_obs
-        actions[step] = sample_categorical(policy(next_obs), rng)
+        actions[step] = sample_categorical(policy(next_obs), gumbel_noise[step])
         next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
         if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
             final_obs[step] = ended_obs
@@ -164,6 +165,25 @@ def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: f
         last = deltas[t] + carry[t] * last
         advantages[t] = last
     return advantages, advantages + values
+
+
+def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> torch.Tensor:
+    """Advantages standardised (mean 0, std 1) within each minibatch of minibatch_size consecutive ones.
+
+    What SB3 and CleanRL do to each minibatch inside the update loop, done for a whole epoch's
+    minibatches in one batched operation (five operations a minibatch are a tenth of its cost here).
+    A minibatch of a single advantage is left as it is, as in SB3.
+    """
+    def standardize(rows):  # one minibatch a row
+        return (rows - rows.mean(1, keepdim=True)) / (rows.std(1, keepdim=True) + 1e-8)
+
+    full = len(advantages) - len(advantages) % minibatch_size
+    head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
+    if minibatch_size > 1:
+        head = standardize(head)
+    if len(tail) > 1:
+        tail = standardize(tail[None])[0]
+    return torch.cat([head.reshape(-1), tail])
 
 
 def approx_kl(logratio: torch.Tensor) -> float:
@@ -244,25 +264,23 @@ def main(args: Args):
             for epoch in range(args.update_epochs):
                 epoch_start = len(logratios)
                 perm = torch.randperm(batch_size)  # shuffle once per epoch; minibatches are then slices
-                e_obs, e_actions, e_logprobs = b_obs[perm], b_actions[perm], b_logprobs[perm]
-                e_advantages, e_returns, e_values = b_advantages[perm], b_returns[perm], b_values[perm]
-                for start in range(0, batch_size, args.minibatch_size):
-                    mb = slice(start, start + args.minibatch_size)
-                    newlogprob, entropy = agent.log_prob_and_entropy(e_obs[mb], e_actions[mb])
-                    newvalue = agent.get_value(e_obs[mb])
-                    logratio = newlogprob - e_logprobs[mb]
+                e_advantages = b_advantages[perm]
+                if args.norm_adv:
+                    e_advantages = normalize_per_minibatch(e_advantages, args.minibatch_size)
+                minibatches = zip(*[x.split(args.minibatch_size) for x in
+                                    (b_obs[perm], b_actions[perm], b_logprobs[perm], e_advantages, b_returns[perm], b_values[perm])])
+                for mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values in minibatches:
+                    newlogprob, entropy = agent.log_prob_and_entropy(mb_obs, mb_actions)
+                    newvalue = agent.get_value(mb_obs)
+                    logratio = newlogprob - mb_logprobs
                     ratio = logratio.exp()
-
-                    mb_advantages = e_advantages[mb]
-                    if args.norm_adv and len(mb_advantages) > 1:
-                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
 
                     pg_loss = torch.max(-mb_advantages * ratio, -mb_advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
                     if args.clip_vloss:
-                        v_clipped = e_values[mb] + (newvalue - e_values[mb]).clamp(-args.clip_coef, args.clip_coef)
-                        v_loss = torch.max((newvalue - e_returns[mb]) ** 2, (v_clipped - e_returns[mb]) ** 2).mean()
+                        v_clipped = mb_values + (newvalue - mb_values).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - mb_returns) ** 2, (v_clipped - mb_returns) ** 2).mean()
                     else:
-                        v_loss = ((newvalue - e_returns[mb]) ** 2).mean()
+                        v_loss = ((newvalue - mb_returns) ** 2).mean()
                     entropy_loss = entropy.mean()
                     loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
 

@@ -1,7 +1,5 @@
 """The small MLPs the scripts build, a numpy view of one for acting, and the PPO optimizer."""
 
-import math
-
 import numpy as np
 import torch
 import torch.nn as nn
@@ -54,22 +52,25 @@ def _relu(x):
     return np.maximum(x, 0.0)
 
 
-def sample_categorical(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One action per row of logits, drawn with probability softmax(logits), by inverting the CDF."""
-    cdf = np.exp(logits - logits.max(-1, keepdims=True)).cumsum(-1)
-    u = rng.random((len(logits), 1)) * cdf[:, -1:]
-    return (u > cdf).sum(-1)
+def sample_categorical(logits: np.ndarray, gumbel_noise: np.ndarray) -> np.ndarray:
+    """One action per row of logits, drawn with probability softmax(logits) by the Gumbel-max trick.
+
+    gumbel_noise (the shape of logits, e.g. from rng.gumbel) is drawn ahead for a whole rollout, so a
+    step costs two numpy operations instead of a softmax, a random draw and a search.
+    """
+    return (logits + gumbel_noise).argmax(-1)
 
 
 class FlatAdam:
     """Adam over all of a module's parameters held in one flat tensor, clipping the gradient's global
     norm before each step.
 
-    The update is torch.optim.Adam's (no weight decay, no amsgrad) after nn.utils.clip_grad_norm_'s; a
-    test holds the two equal. It is written out because on these 64-64 nets torch.optim's per-call
-    bookkeeping, per-tensor clipping and zeroing cost ~140 us of a ~950 us PPO minibatch step; on one
-    flat tensor the same work is nine operations. Each parameter becomes a view into the flat tensor
-    and each .grad a view into its gradient, which backward fills in place.
+    The update is torch.optim.Adam(fused=True)'s (its kernel, called directly; no weight decay, no
+    amsgrad) after nn.utils.clip_grad_norm_'s; a test holds the two equal. It is written out because on
+    these 64-64 nets torch.optim's per-call bookkeeping, per-tensor clipping and zeroing cost ~140 us of
+    a ~950 us PPO minibatch step; here the step is four operations on one flat tensor. Each parameter
+    becomes a view into the flat tensor and each .grad a view into its gradient, which backward fills
+    in place.
     """
 
     def __init__(self, module: nn.Module, lr: float, eps: float = 1e-8, betas=(0.9, 0.999), max_grad_norm: float | None = None):
@@ -82,7 +83,8 @@ class FlatAdam:
             p.grad = self.flat.grad[offset : offset + p.numel()].view_as(p)
             offset += p.numel()
         self.lr, self.eps, self.betas, self.max_grad_norm = lr, eps, betas, max_grad_norm
-        self.exp_avg, self.exp_avg_sq, self.steps = torch.zeros_like(self.flat), torch.zeros_like(self.flat), 0
+        self.exp_avg, self.exp_avg_sq = torch.zeros_like(self.flat), torch.zeros_like(self.flat)
+        self.steps = torch.zeros(())  # a tensor, as the fused kernel counts steps in place
 
     def zero_grad(self):
         self.flat.grad.zero_()  # in place: the parameters' .grad are views of it
@@ -90,11 +92,11 @@ class FlatAdam:
     def step(self):
         grad = self.flat.grad
         with torch.no_grad():
-            if self.max_grad_norm is not None:
-                grad.mul_((self.max_grad_norm / (grad.norm() + 1e-6)).clamp(max=1.0))
-            beta1, beta2 = self.betas
+            if self.max_grad_norm is not None:  # clip_grad_norm_'s factor, which it caps at 1 (a no-op)
+                clip = self.max_grad_norm / (torch.linalg.vector_norm(grad).item() + 1e-6)  # in Python: 10 us less
+                if clip < 1.0:
+                    grad.mul_(clip)
             self.steps += 1
-            self.exp_avg.lerp_(grad, 1 - beta1)
-            self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-            denom = (self.exp_avg_sq.sqrt() / math.sqrt(1 - beta2**self.steps)).add_(self.eps)
-            self.flat.addcdiv_(self.exp_avg, denom, value=-self.lr / (1 - beta1**self.steps))
+            torch._fused_adam_([self.flat], [grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
+                               lr=self.lr, beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0, eps=self.eps,
+                               amsgrad=False, maximize=False)

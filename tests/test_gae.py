@@ -1,4 +1,4 @@
-"""GAE, bootstrapping and Gymnasium's autoreset, in both PPO scripts (they carry the same code by design)."""
+"""GAE, bootstrapping, Gymnasium's autoreset and the update's speed devices, in both PPO scripts (they carry the same code by design)."""
 
 import numpy as np
 import pytest
@@ -117,7 +117,7 @@ def test_flat_adam_trains_exactly_like_torch_adam_with_clipping():
     reference, flat_agent = ppo_baseline.Agent(8, 4), ppo_baseline.Agent(8, 4)
     flat_agent.load_state_dict(reference.state_dict())
     initial = {k: v.clone() for k, v in reference.state_dict().items()}
-    torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2, eps=1e-5)
+    torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2, eps=1e-5, fused=True)
     flat_adam = FlatAdam(flat_agent, lr=1e-2, eps=1e-5, max_grad_norm=0.5)
     for _ in range(20):
         obs, actions, target = torch.randn(64, 8), torch.randint(0, 4, (64,)), torch.randn(64)
@@ -136,3 +136,24 @@ def test_flat_adam_trains_exactly_like_torch_adam_with_clipping():
     for (name, a), b in zip(reference.state_dict().items(), flat_agent.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
     assert not torch.equal(flat_agent.state_dict()["actor.0.weight"], initial["actor.0.weight"])  # it did train
+
+
+def test_sampled_action_frequencies_follow_the_softmax_of_the_logits():
+    from common.networks import sample_categorical
+
+    logits = np.array([[2.0, 0.0, -1.0, 0.5], [0.0, 0.0, 0.0, 0.0]])
+    n = 200_000
+    noise = np.random.default_rng(0).gumbel(size=(n, *logits.shape))
+    actions = sample_categorical(logits[None], noise)  # (n, 2)
+    for row in range(2):
+        expected = np.exp(logits[row]) / np.exp(logits[row]).sum()
+        observed = np.bincount(actions[:, row], minlength=4) / n
+        np.testing.assert_allclose(observed, expected, atol=4 * np.sqrt(expected * (1 - expected) / n).max())
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("minibatch_size", [64, 100, 2047, 2048, 1])
+def test_per_minibatch_normalisation_equals_normalising_each_minibatch(script, minibatch_size):
+    advantages = torch.randn(2048) * 3 + 1
+    expected = torch.cat([(mb - mb.mean()) / (mb.std() + 1e-8) if len(mb) > 1 else mb for mb in advantages.split(minibatch_size)])
+    torch.testing.assert_close(script.normalize_per_minibatch(advantages, minibatch_size), expected)
