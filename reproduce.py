@@ -25,7 +25,7 @@ import numpy as np
 import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, run_command
+from common.cli import UserError, run_command, warn
 from common.metrics import SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability
 from common.teacher import DEFAULT_TEACHER, load_teacher
 
@@ -125,6 +125,11 @@ def is_finished(run: Run, runs_dir: str) -> bool:
         return f.read().strip() == " ".join(run.command)
 
 
+def run_code_version(run: Run, runs_dir: str) -> str:
+    with open(os.path.join(run.folder(runs_dir), SUMMARY_FILE)) as f:
+        return json.load(f).get("code_version", "unknown")
+
+
 def full_command(run: Run, runs_dir: str) -> list:
     return [sys.executable, *run.command, "--runs-dir", os.path.abspath(runs_dir), "--run-name", run.name]
 
@@ -215,10 +220,14 @@ class Progress:
               f"elapsed {elapsed / 60:5.1f} min | remaining ~{remaining / 60:5.1f} min", flush=True)
 
 
-def run_grid(runs: list, args: Args) -> float:
+def run_grid(runs: list, args: Args, code_version: str) -> float:
     todo = [run for run in runs if not is_finished(run, args.runs_dir)]
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already finished; running {len(todo)} "
           f"{'on Ray at ' + args.ray if args.ray else f'with {args.workers} workers'}", flush=True)
+    older = [run.name for run in runs if run not in todo and run_code_version(run, args.runs_dir) != code_version]
+    if older:
+        warn(f"{len(older)} finished run(s) ({', '.join(older[:3])}{', ...' if len(older) > 3 else ''}) were made by "
+             f"other code versions than this one ({code_version}); they are reused as they are: delete their folders to rerun them")
     progress = Progress(len(todo), args.workers)
     if args.ray:
         run_on_ray(todo, args, progress.update)
@@ -434,7 +443,7 @@ def check_args(args: Args):
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
     runs = plan_runs(args)
-    grid_seconds = None if args.report_only else run_grid(runs, args)
+    grid_seconds = None if args.report_only else run_grid(runs, args, made_by["code_version"])
     return write_report(runs, args, grid_seconds, made_by)
 
 

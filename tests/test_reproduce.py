@@ -33,6 +33,13 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run(tmp_path):
     assert "3 of 4 runs already finished; running 1" in second.stdout
     assert (runs / "prm__seed2" / "summary.json").exists()
     assert (runs / "ppo__seed1" / "episodes.csv").stat().st_mtime_ns == kept  # a finished run is not rerun
+    assert "other code versions" not in second.stderr
+
+    summary = runs / "ppo__seed2" / "summary.json"
+    summary.write_text(summary.read_text().replace('"code_version": "', '"code_version": "older-'))
+    third = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
+    assert third.returncode == 0, third.stderr
+    assert "1 finished run(s) (ppo__seed2) were made by other code versions" in third.stderr  # reused, but said
 
 
 def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeypatch):
