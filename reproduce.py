@@ -220,7 +220,8 @@ class Progress:
               f"elapsed {elapsed / 60:5.1f} min | remaining ~{remaining / 60:5.1f} min", flush=True)
 
 
-def run_grid(runs: list, args: Args, code_version: str) -> float:
+def run_grid(runs: list, args: Args, code_version: str) -> float | None:
+    """Run the grid's unfinished runs; their wall time in seconds (None when none was left to run)."""
     todo = [run for run in runs if not is_finished(run, args.runs_dir)]
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already finished; running {len(todo)} "
           f"{'on Ray at ' + args.ray if args.ray else f'with {args.workers} workers'}", flush=True)
@@ -228,6 +229,8 @@ def run_grid(runs: list, args: Args, code_version: str) -> float:
     if older:
         warn(f"{len(older)} finished run(s) ({', '.join(older[:3])}{', ...' if len(older) > 3 else ''}) were made by "
              f"other code versions than this one ({code_version}); they are reused as they are: delete their folders to rerun them")
+    if not todo:
+        return None
     progress = Progress(len(todo), args.workers)
     if args.ray:
         run_on_ray(todo, args, progress.update)
