@@ -45,7 +45,8 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
         raise UserError(f"{path} is a teacher file without {', '.join(missing)}")
     if env_id is not None:
         check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
-    q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
+    with torch.random.fork_rng(devices=[]):  # its random init is overwritten: it must not move the caller's RNG
+        q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
     try:
         q_network.load_state_dict(payload["state_dict"])
     except (RuntimeError, KeyError) as e:

@@ -61,11 +61,16 @@ def test_episode_sums_carry_partial_episodes_across_rollouts():
     assert running[0] == 6.0
 
 
-def test_score_none_reproduces_the_baseline_run_for_run(tmp_path):
+def test_score_none_and_regret_with_alpha_0_reproduce_the_baseline_run_for_run(tmp_path):
+    """alpha 0 is the speed benchmark's measure of PRM's cost: all of its computation, the baseline's trajectory."""
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
     baseline = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "baseline", seed=3)))
     none = read_episodes(ppo_prm.main(short_run(ppo_prm.Args, tmp_path, "none", seed=3, score="none", teacher="/nonexistent")))
-    assert np.array_equal(baseline["return"], none["return"]) and np.array_equal(baseline["global_step"], none["global_step"])
-    np.testing.assert_allclose(none["shaped_return"], none["return"], atol=1e-2)  # float32 sums vs float64
+    regret_0 = read_episodes(ppo_prm.main(short_run(ppo_prm.Args, tmp_path, "regret0", seed=3, alpha=0.0, teacher=str(teacher))))
+    for run in (none, regret_0):
+        assert np.array_equal(baseline["return"], run["return"]) and np.array_equal(baseline["global_step"], run["global_step"])
+        np.testing.assert_allclose(run["shaped_return"], run["return"], atol=1e-2)  # float32 sums vs float64
 
 
 @pytest.mark.parametrize("score", ["regret", "pbrs", "physics", "regret+physics"])
