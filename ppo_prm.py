@@ -314,6 +314,7 @@ def main(args: Args):
     global_step, start_time, last_print = 0, time.time(), 0.0
     next_obs = envs.reset(seed=args.seed)
     shaped_running = np.zeros(args.num_envs)  # shaped return of each env's unfinished episode
+    prm_seconds = 0.0  # time spent computing the score, reported in summary.json (PRM's cost, free of machine noise)
 
     try:
         for iteration in range(1, num_iterations + 1):
@@ -326,6 +327,7 @@ def main(args: Args):
             dones = rollout["terminated"] | rollout["truncated"]
 
             # PRM: the step-wise score of every (s_t, a_t), in one batched teacher forward per rollout
+            prm_start = time.time()
             score = np.zeros_like(rewards)
             if teacher is not None:
                 with torch.no_grad():
@@ -348,6 +350,7 @@ def main(args: Args):
             writer.add_scalar("prm/score_mean", score.mean(), global_step)
             rewards = rewards + score  # the shaped rewards are what GAE and the critic see
             shaped_returns = episode_sums(rewards, dones, shaped_running)
+            prm_seconds += time.time() - prm_start
 
             advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
             for (step, _, raw_return, length), shaped_return in zip(rollout["episodes"], shaped_returns):
@@ -429,7 +432,7 @@ def main(args: Args):
                    dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
     write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
                                 final_100_mean_return=episode_log.recent_mean(), sps=sps,
-                                seconds=time.time() - start_time, **made_by))
+                                seconds=time.time() - start_time, prm_seconds=prm_seconds, **made_by))
     return run_dir
 
 

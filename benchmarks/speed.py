@@ -56,7 +56,9 @@ def measure(command: list, args: Args, scratch: str, name: str) -> dict:
         raise SystemExit(f"error: {' '.join(command)} failed: {proc.stderr.read().decode().strip().splitlines()[-1:]}")
     with open(os.path.join(scratch, name, "summary.json")) as f:
         summary = json.load(f)
-    return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024}
+    # the share of its time a ppo_prm.py run spent on the score, timed inside the run
+    prm_share = summary["prm_seconds"] / summary["seconds"] if "prm_seconds" in summary else None
+    return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024, "prm_share": prm_share}
 
 
 def main(args: Args):
@@ -81,8 +83,10 @@ def main(args: Args):
     if args.suite == "ppo":
         base = statistics.median(r["sps"] for r in results["ppo_baseline.py"])
         prm = statistics.median(r["sps"] for r in results["ppo_prm.py (regret, alpha 0)"])
+        shares = [r["prm_share"] for label in results if label.startswith("ppo_prm.py") for r in results[label]]
         lines += ["", f"PRM's cost: with alpha 0 (same trajectory as the baseline) ppo_prm.py runs at {prm / base:.1%} of "
-                  "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too."]
+                  "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too. "
+                  f"Timed inside the runs, computing the score took {min(shares):.1%} to {max(shares):.1%} of a ppo_prm.py run's time."]
     text = "\n".join(lines)
     print("\n" + text)
     if args.out:
