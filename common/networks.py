@@ -65,8 +65,8 @@ class FlatAdam:
     """Adam over all of a module's parameters held in one flat tensor, clipping the gradient's global
     norm before each step.
 
-    The update is torch.optim.Adam(fused=True)'s (its kernel, called directly; no weight decay, no
-    amsgrad) after nn.utils.clip_grad_norm_'s; a test holds the two equal. It is written out because on
+    The update is torch.optim.Adam(fused=True)'s (its kernel, a private op of the pinned torch, called
+    directly; no weight decay, no amsgrad) after nn.utils.clip_grad_norm_'s; a test holds the two equal. It is written out because on
     these 64-64 nets torch.optim's per-call bookkeeping, per-tensor clipping and zeroing cost ~140 us of
     a ~950 us PPO minibatch step; here the step is four operations on one flat tensor. Each parameter
     becomes a view into the flat tensor and each .grad a view into its gradient, which backward fills
