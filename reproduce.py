@@ -125,6 +125,12 @@ def is_finished(run: Run, runs_dir: str) -> bool:
         return f.read().strip() == " ".join(run.command)
 
 
+def mark_finished(run: Run, runs_dir: str):
+    """Record the command that made a run that succeeded: what is_finished compares against."""
+    with open(os.path.join(run.folder(runs_dir), "command.txt"), "w") as f:
+        f.write(" ".join(run.command) + "\n")
+
+
 def run_code_version(run: Run, runs_dir: str) -> str:
     with open(os.path.join(run.folder(runs_dir), SUMMARY_FILE)) as f:
         return json.load(f).get("code_version", "unknown")
@@ -144,8 +150,7 @@ def run_locally(run: Run, runs_dir: str) -> tuple:
         code = subprocess.call(full_command(run, runs_dir), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
                                env={**os.environ, "OMP_NUM_THREADS": "1"})
     if code == 0:
-        with open(os.path.join(folder, "command.txt"), "w") as f:
-            f.write(" ".join(run.command) + "\n")
+        mark_finished(run, runs_dir)
     return run, code, log_path
 
 
@@ -189,8 +194,7 @@ def run_on_ray(runs: list, args: Args, on_done):
                     with open(os.path.join(folder, rel), "wb") as f:
                         f.write(data)
                 if code == 0:
-                    with open(os.path.join(folder, "command.txt"), "w") as f:
-                        f.write(" ".join(run.command) + "\n")
+                    mark_finished(run, args.runs_dir)
                 on_done(run, code, os.path.join(folder, "log.txt"))
             on_done(None, None, None)
     finally:

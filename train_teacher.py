@@ -27,7 +27,7 @@ import tyro
 from common.checkpoint import provenance
 from common.cli import UserError, run_command
 from common.env import SameStepEnvs
-from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
+from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
 from common.metrics import EpisodeLog, write_summary
 from common.networks import NumpyMLP
 from common.teacher import QNetwork, load_teacher, save_teacher
@@ -121,11 +121,6 @@ class ReplayBuffer:
     def sample(self, batch_size: int, rng: np.random.Generator):
         idx = rng.integers(0, self.size, batch_size)
         return tuple(torch.from_numpy(a[idx]) for a in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated))
-
-
-def greedy(q_network: nn.Module):
-    """Greedy action of q_network for one observation batch, for evaluate_policy."""
-    return lambda obs: q_network(obs).argmax(-1).item()
 
 
 def check_args(args: Args):

@@ -44,6 +44,14 @@ def load_checkpoint(path: str, kind: str) -> dict:
     return payload
 
 
+def load_weights(net: torch.nn.Module, payload: dict, path: str):
+    """The checkpoint's weights into net, or UserError in one line if they do not fit it."""
+    try:
+        net.load_state_dict(payload["state_dict"])
+    except (RuntimeError, KeyError) as e:
+        raise UserError(f"{path}: weights do not fit its own metadata ({str(e).splitlines()[0][:120]})")
+
+
 def check_env_match(meta: dict, path: str, kind: str, env_id: str, obs_dim: int, n_actions: int):
     """UserError when a checkpoint was made for another env or other spaces than the ones in use."""
     if meta["env_id"] != env_id:

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from common.checkpoint import load_checkpoint, save_checkpoint
+from common.checkpoint import load_checkpoint, load_weights, save_checkpoint
 from common.cli import run_command
 from common.networks import mlp
 
@@ -41,6 +41,11 @@ def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int =
     return np.array(returns), np.array(lengths)
 
 
+def greedy(q_or_logits: torch.nn.Module):
+    """The argmax action of a network (a Q-network or an actor's logits), for evaluate_policy."""
+    return lambda obs: q_or_logits(obs).argmax(-1).item()
+
+
 def summarize_returns(returns: np.ndarray) -> dict:
     """Mean, std and landing rate (share of episodes with raw return >= 200, the paper's win-rate)."""
     return {
@@ -61,7 +66,7 @@ def load_agent_actor(path: str):
     payload = load_checkpoint(path, "agent")
     meta = payload["meta"]
     actor = mlp(meta["obs_dim"], meta["hidden_sizes"], meta["n_actions"])
-    actor.load_state_dict(payload["state_dict"])
+    load_weights(actor, payload, path)
     return actor.eval().requires_grad_(False), meta
 
 
@@ -77,7 +82,7 @@ class Args:
 
 def main(args: Args):
     actor, meta = load_agent_actor(args.agent)
-    returns, _ = evaluate_policy(lambda obs: actor(obs).argmax(-1).item(), meta["env_id"], args.episodes, args.seed)
+    returns, _ = evaluate_policy(greedy(actor), meta["env_id"], args.episodes, args.seed)
     print(summarize_returns(returns))
 
 

@@ -10,7 +10,7 @@ import os
 import torch
 import torch.nn as nn
 
-from common.checkpoint import check_env_match, load_checkpoint, save_checkpoint
+from common.checkpoint import check_env_match, load_checkpoint, load_weights, save_checkpoint
 from common.cli import UserError
 from common.networks import mlp
 
@@ -47,9 +47,6 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
         check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
     with torch.random.fork_rng(devices=[]):  # its random init is overwritten: it must not move the caller's RNG
         q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
-    try:
-        q_network.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError) as e:
-        raise UserError(f"{path}: weights do not fit its own metadata ({str(e).splitlines()[0][:120]})")
+    load_weights(q_network, payload, path)
     q_network.eval().requires_grad_(False)
     return q_network, meta
