@@ -12,17 +12,17 @@ import os
 import random
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
 import torch.nn as nn
-import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, run_command
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import save_agent
-from common.metrics import EpisodeLog, write_summary
+from common.metrics import EpisodeLog, new_run_dir, write_summary
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 
 
@@ -86,6 +86,17 @@ class Args:
     """stop the update's epochs early once the approximate KL exceeds this (None = never)"""
     hidden_size: int = 64
     """width of the two hidden layers of the actor and of the critic"""
+
+
+class Batch(NamedTuple):
+    """A flattened rollout, or one minibatch of it: what the PPO loss reads, by name."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor  # of the actions, under the policy that collected the rollout
+    advantages: torch.Tensor
+    returns: torch.Tensor  # the critic's targets
+    values: torch.Tensor  # the critic's values when the rollout was collected
 
 
 class Agent(nn.Module):
@@ -192,12 +203,11 @@ def approx_kl(logratio: torch.Tensor) -> float:
 
 
 def check_args(args: Args):
-    if args.total_timesteps <= 0 or args.num_steps <= 0 or args.num_envs <= 0 or args.update_epochs <= 0:
-        raise UserError("--total-timesteps, --num-steps, --num-envs and --update-epochs must be positive")
+    check_flags(args, positive=("total_timesteps", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate", "adam_eps",
+                                "clip_coef", "max_grad_norm", "target_kl", "hidden_size"),
+                non_negative=("ent_coef", "vf_coef", "progress_interval"), unit_interval=("gamma", "gae_lambda"))
     if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
         raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
-    if not (0 <= args.gamma <= 1 and 0 <= args.gae_lambda <= 1):
-        raise UserError("--gamma and --gae-lambda must be in [0, 1]")
     if args.capture_video:
         try:
             import moviepy  # noqa: F401
@@ -206,26 +216,27 @@ def check_args(args: Args):
 
 
 def main(args: Args):
-    run_name = args.run_name or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-    run_dir = os.path.join(args.runs_dir, run_name)
     made_by = provenance()  # read now: later edits to the work tree must not change what made this run
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = SameStepEnvs(args.env_id, args.num_envs, args.capture_video, os.path.join(run_dir, "videos"))
+    envs = SameStepEnvs(args.env_id, args.num_envs)
     obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
 
     from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
 
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    if args.capture_video:
+        envs.record_video(os.path.join(run_dir, "videos"))
     writer = SummaryWriter(run_dir)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     episode_log = EpisodeLog(run_dir)
 
     agent = Agent(obs_dim, n_actions, args.hidden_size)
-    # torch.optim.Adam's update with clip_grad_norm_ before it, on one flat tensor: see FlatAdam for why
-    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps, max_grad_norm=args.max_grad_norm)
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: see FlatAdam for why
+    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps)
     policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
     rng = np.random.default_rng(args.seed)  # draws the rollout's actions
 
@@ -236,12 +247,14 @@ def main(args: Args):
 
     try:
         for iteration in range(1, num_iterations + 1):
+            raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             if args.anneal_lr:
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps)
             values, next_values = next_state_values(agent, rollout, next_obs)
             rewards = rollout["rewards"]
+            check_finite("reward from the env", rewards, global_step)
             dones = rollout["terminated"] | rollout["truncated"]
             advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
             for step, _, raw_return, length in rollout["episodes"]:
@@ -254,56 +267,56 @@ def main(args: Args):
             # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
             b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
             b_actions = torch.from_numpy(rollout["actions"].reshape(-1))
-            b_advantages = torch.from_numpy(advantages.reshape(-1))
-            b_returns = torch.from_numpy(returns.reshape(-1))
-            b_values = torch.from_numpy(values.reshape(-1))
             with torch.no_grad():
                 b_logprobs, _ = agent.log_prob_and_entropy(b_obs, b_actions)
+            batch = Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
+                          returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)))
 
-            losses, logratios = [], []
+            loss_terms, logratios = [], []
             for epoch in range(args.update_epochs):
                 epoch_start = len(logratios)
                 perm = torch.randperm(batch_size)  # shuffle once per epoch; minibatches are then slices
-                e_advantages = b_advantages[perm]
+                shuffled = Batch(*(field[perm] for field in batch))
                 if args.norm_adv:
-                    e_advantages = normalize_per_minibatch(e_advantages, args.minibatch_size)
-                minibatches = zip(*[x.split(args.minibatch_size) for x in
-                                    (b_obs[perm], b_actions[perm], b_logprobs[perm], e_advantages, b_returns[perm], b_values[perm])])
-                for mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values in minibatches:
-                    newlogprob, entropy = agent.log_prob_and_entropy(mb_obs, mb_actions)
-                    newvalue = agent.get_value(mb_obs)
-                    logratio = newlogprob - mb_logprobs
+                    shuffled = shuffled._replace(advantages=normalize_per_minibatch(shuffled.advantages, args.minibatch_size))
+                for mb in map(Batch._make, zip(*(field.split(args.minibatch_size) for field in shuffled))):
+                    newlogprob, entropy = agent.log_prob_and_entropy(mb.obs, mb.actions)
+                    newvalue = agent.get_value(mb.obs)
+                    logratio = newlogprob - mb.logprobs
                     ratio = logratio.exp()
 
-                    pg_loss = torch.max(-mb_advantages * ratio, -mb_advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    pg_loss = torch.max(-mb.advantages * ratio, -mb.advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
                     if args.clip_vloss:
-                        v_clipped = mb_values + (newvalue - mb_values).clamp(-args.clip_coef, args.clip_coef)
-                        v_loss = torch.max((newvalue - mb_returns) ** 2, (v_clipped - mb_returns) ** 2).mean()
+                        v_clipped = mb.values + (newvalue - mb.values).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - mb.returns) ** 2, (v_clipped - mb.returns) ** 2).mean()
                     else:
-                        v_loss = ((newvalue - mb_returns) ** 2).mean()
-                    entropy_loss = entropy.mean()
-                    loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
+                        v_loss = ((newvalue - mb.returns) ** 2).mean()
+                    terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy.mean())  # logged as losses/{name}
+                    loss = terms["policy_loss"] - args.ent_coef * terms["entropy"] + args.vf_coef * terms["value_loss"]
 
                     optimizer.zero_grad()
                     loss.backward()
-                    optimizer.step()  # clips the gradient's global norm to max_grad_norm, then steps
-                    losses.append(torch.stack([pg_loss, v_loss, entropy_loss]).detach())
+                    optimizer.clip_grad_norm(args.max_grad_norm)  # the gradient's global norm, as nn.utils.clip_grad_norm_
+                    optimizer.step()
+                    loss_terms.append(torch.stack(list(terms.values())).detach())
                     logratios.append(logratio.detach())
 
                 # KL and clip fraction from the saved log-ratios, not per minibatch: a tenth of its cost
                 if args.target_kl is not None and approx_kl(torch.cat(logratios[epoch_start:])) > args.target_kl:
                     break
 
-            pg_loss, v_loss, entropy_loss = torch.stack(losses).mean(0).tolist()
+            # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
+            mean_terms = dict(zip(terms, torch.stack(loss_terms).mean(0).tolist()))
+            check_finite("loss", torch.tensor(list(mean_terms.values())), global_step, "is the learning rate too large?")
+            check_finite("weight", optimizer.flat, global_step, "is the learning rate too large?")
             logratio = torch.cat(logratios)
             clipfrac = ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item()
             var_returns = np.var(returns)
             explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
             sps = int(global_step / (time.time() - start_time))
             writer.add_scalar("charts/learning_rate", optimizer.lr, global_step)
-            writer.add_scalar("losses/value_loss", v_loss, global_step)
-            writer.add_scalar("losses/policy_loss", pg_loss, global_step)
-            writer.add_scalar("losses/entropy", entropy_loss, global_step)
+            for name, value in mean_terms.items():
+                writer.add_scalar(f"losses/{name}", value, global_step)
             writer.add_scalar("losses/approx_kl", approx_kl(logratio), global_step)
             writer.add_scalar("losses/clipfrac", clipfrac, global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
@@ -327,4 +340,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    run_command(main, tyro.cli(Args), check_args, "stopped; what was logged so far is kept in its run folder")
+    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")

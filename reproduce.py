@@ -10,23 +10,28 @@ stopped reproduction resumes where it stopped; a failed run is reported and does
     python reproduce.py --report-only                    # rewrite the report from finished runs
 """
 
+import contextlib
 import csv
+import ctypes
 import datetime
+import fcntl
+import itertools
 import json
+import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, run_command, warn
-from common.metrics import SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability
+from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, warn
+from common.metrics import (SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability, steps_to_solve,
+                            writable_dir)
 from common.teacher import DEFAULT_TEACHER, load_teacher
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
@@ -140,18 +145,85 @@ def full_command(run: Run, runs_dir: str) -> list:
     return [sys.executable, *run.command, "--runs-dir", os.path.abspath(runs_dir), "--run-name", run.name]
 
 
-def run_locally(run: Run, runs_dir: str) -> tuple:
-    """(run, return code, log path). The folder is emptied first, so a rerun never mixes with old files."""
+class GridLock:
+    """One reproduce.py at a time in a runs folder: an exclusive lock on its .reproduce.lock, which holds the owner's pid.
+
+    Two grids in one folder would run every job twice and read each other's half-written files. The kernel
+    drops the lock when its owner dies, even by SIGKILL, so a dead owner's lock is simply taken over.
+    """
+
+    def __init__(self, runs_dir: str):
+        self.path = os.path.join(runs_dir, ".reproduce.lock")
+        self.file = open(self.path, "a+")
+        try:
+            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.file.seek(0)
+            owner = self.file.read().strip() or "unknown"
+            self.file.close()
+            raise UserError(f"{runs_dir} is in use by another reproduce.py (pid {owner}); let it finish, stop it, or use another --runs-dir")
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(f"{os.getpid()}\n")
+        self.file.flush()
+
+    def release(self):
+        self.file.close()  # closing drops the lock
+
+
+_LIBC = ctypes.CDLL(None)  # loaded before any fork: the child only calls it
+
+
+def die_with_parent():
+    """In a run's process, before it starts: the kernel sends it SIGTERM when reproduce.py dies, even by SIGKILL."""
+    if hasattr(_LIBC, "prctl"):  # Linux; elsewhere a killed grid can leave its runs going
+        _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def start_run(run: Run, runs_dir: str) -> subprocess.Popen:
+    """The run's process, in its own process group. Its folder is emptied first, so a rerun never mixes with old files."""
     folder = run.folder(runs_dir)
     shutil.rmtree(folder, ignore_errors=True)
     os.makedirs(folder)
-    log_path = os.path.join(folder, "log.txt")
-    with open(log_path, "w") as log:
-        code = subprocess.call(full_command(run, runs_dir), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                               env={**os.environ, "OMP_NUM_THREADS": "1"})
-    if code == 0:
-        mark_finished(run, runs_dir)
-    return run, code, log_path
+    with open(os.path.join(folder, "log.txt"), "w") as log:
+        return subprocess.Popen(full_command(run, runs_dir), cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True, preexec_fn=die_with_parent)
+
+
+def stop_runs(procs, grace: float = 15.0):
+    """SIGTERM to every running run (each stops at its next safe point and keeps its log), SIGKILL after grace seconds."""
+    for proc in procs:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+    deadline = time.time() + grace
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.1, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def run_processes(runs: list, args: Args, on_done):
+    """Run the runs as processes, --workers at a time. A stop (Ctrl-C, SIGTERM) starts no more runs and stops
+    the running ones within seconds; finished runs are kept."""
+    queue, running = list(runs), {}
+    try:
+        while queue or running:
+            raise_if_stopped()
+            while queue and len(running) < args.workers:
+                run = queue.pop(0)
+                running[start_run(run, args.runs_dir)] = run
+            for proc in [p for p in running if p.poll() is not None]:
+                run = running.pop(proc)
+                if proc.returncode == 0:
+                    mark_finished(run, args.runs_dir)
+                on_done(run, proc.returncode, os.path.join(run.folder(args.runs_dir), "log.txt"))
+            on_done(None, None, None)
+            time.sleep(0.2)
+    finally:
+        stop_runs(list(running))
 
 
 def remote_run(command: list, run_name: str) -> tuple:
@@ -183,6 +255,7 @@ def run_on_ray(runs: list, args: Args, on_done):
     pending = {task.remote(run.command, run.name): run for run in runs}
     try:
         while pending:
+            raise_if_stopped()
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
             for ref in ready:
                 run = pending.pop(ref)
@@ -198,6 +271,8 @@ def run_on_ray(runs: list, args: Args, on_done):
                 on_done(run, code, os.path.join(folder, "log.txt"))
             on_done(None, None, None)
     finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
         ray.shutdown()
 
 
@@ -224,8 +299,8 @@ class Progress:
               f"elapsed {elapsed / 60:5.1f} min | remaining ~{remaining / 60:5.1f} min", flush=True)
 
 
-def run_grid(runs: list, args: Args, code_version: str) -> float | None:
-    """Run the grid's unfinished runs; their wall time in seconds (None when none was left to run)."""
+def run_grid(runs: list, args: Args, code_version: str) -> tuple:
+    """Run the grid's unfinished runs: (their wall time in seconds, None when none was left to run; failed runs)."""
     todo = [run for run in runs if not is_finished(run, args.runs_dir)]
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already finished; running {len(todo)} "
           f"{'on Ray at ' + args.ray if args.ray else f'with {args.workers} workers'}", flush=True)
@@ -234,20 +309,13 @@ def run_grid(runs: list, args: Args, code_version: str) -> float | None:
         warn(f"{len(older)} finished run(s) ({', '.join(older[:3])}{', ...' if len(older) > 3 else ''}) were made by "
              f"other code versions than this one ({code_version}); they are reused as they are: delete their folders to rerun them")
     if not todo:
-        return None
+        return None, []
     progress = Progress(len(todo), args.workers)
     if args.ray:
         run_on_ray(todo, args, progress.update)
     else:
-        with ThreadPoolExecutor(max_workers=args.workers) as pool:
-            futures = [pool.submit(run_locally, run, args.runs_dir) for run in todo]
-            while futures:
-                for future in [f for f in futures if f.done()]:
-                    futures.remove(future)
-                    progress.update(*future.result())
-                progress.update()
-                time.sleep(0.5)
-    return time.time() - progress.start
+        run_processes(todo, args, progress.update)
+    return time.time() - progress.start, progress.failed
 
 
 # ---------------------------------------------------------------- the report
@@ -261,12 +329,14 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
     with open(os.path.join(folder, SUMMARY_FILE)) as f:
         summary = json.load(f)
     student_steps = int(summary["global_step"])
+    solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, args.threshold, args.window)
     return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
+                env_steps_to_solve=solve_step,
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
                 student_env_steps=student_steps,
                 env_steps_with_teacher=student_steps + (teacher_steps if METHODS[run.method].uses_teacher else 0),
                 sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),
-                code_version=summary.get("code_version", "unknown"))
+                code_version=summary.get("code_version", "unknown"), cpu=summary.get("cpu", "unknown"))
 
 
 def iqm_with_ci(values: np.ndarray, resamples: int, seed: int = 0):
@@ -294,32 +364,65 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, resamples: int, see
 
     x, y = np.asarray(x, float), np.asarray(y, float)
     point = stats.mannwhitneyu(x, y).statistic / (len(x) * len(y))
+    if len(x) < 2 or len(y) < 2:
+        return point, (np.nan, np.nan)
     res = stats.bootstrap((x, y), poi, n_resamples=resamples, confidence_level=0.95, method="percentile", random_state=seed)
     return point, (res.confidence_interval.low, res.confidence_interval.high)
 
 
-def fmt_mean_std(values) -> str:
+def mann_whitney_exact_p(x: np.ndarray, y: np.ndarray) -> float:
+    """Two-sided p-value of the Mann-Whitney U test, exact: U over every split of the pooled runs into groups
+    of len(x) and len(y) (252 splits for 5 against 5), ties counted half; no normal approximation."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    pooled, n = np.concatenate([x, y]), len(x)
+    if math.comb(len(pooled), n) > 200_000:
+        raise ValueError("too many runs for the exact test")
+
+    def u(a, b):
+        return ((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :])).sum()
+
+    center = n * len(y) / 2
+    observed = abs(u(x, y) - center)
+    splits = [np.isin(np.arange(len(pooled)), c) for c in itertools.combinations(range(len(pooled)), n)]
+    extreme = [abs(u(pooled[s], pooled[~s]) - center) >= observed - 1e-9 for s in splits]
+    return float(np.mean(extreme))
+
+
+def fmt_ci(low: float, high: float, digits: int = 2) -> str:
+    """[low, high]; one that has shrunk to a point says so: the resamples could not vary (every run of one
+    method above every run of the other, say), so it is no measure of uncertainty."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "[n/a: fewer than 2 runs]"
+    text = f"[{low:.{digits}f}, {high:.{digits}f}]"
+    return text + " (degenerate)" if low == high else text
+
+
+def fmt_mean_std(values, digits: int = 1) -> str:
+    """Mean ± sample std (ddof=1) over seeds."""
     values = np.asarray(values, float)
     values = values[np.isfinite(values)]
-    return f"{values.mean():.1f} ± {values.std():.1f}" if len(values) else "n/a"
+    if len(values) < 2:
+        return f"{values[0]:.{digits}f} (one run)" if len(values) else "n/a"
+    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
 
 
-def fmt_solve(rows: list) -> str:
-    """Mean ± std of episodes to solve; with censored runs, '>' marks the mean as a lower bound."""
-    values = np.array([r["episodes_to_solve"] for r in rows], float)
+def fmt_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "") -> str:
+    """Mean ± sample std of a time to solve; with censored runs, '>' marks the mean as a lower bound."""
+    values = np.array([r[key] for r in rows], float) / scale
     solved = sum(r["solved"] for r in rows)
     prefix = "" if solved == len(rows) else ">"
-    return f"{prefix}{values.mean():.0f} ± {values.std():.0f} ({solved}/{len(rows)} solved)"
+    spread = f" ± {values.std(ddof=1):.0f}{unit}" if len(values) > 1 else ""
+    return f"{prefix}{values.mean():.0f}{unit}{spread} ({solved}/{len(rows)} solved)"
 
 
-def per_seed_solve(rows: list) -> str:
-    return ", ".join(f"{r['episodes_to_solve']}" if r["solved"] else f">{r['episodes_to_solve']}" for r in rows)
+def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "") -> str:
+    return ", ".join(("" if r["solved"] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
 
 
 def plot_band(ax, x, curves: list, method: str):
-    """Mean ± std over seeds of curves sampled at x."""
+    """Mean ± sample std over seeds of curves sampled at x."""
     stacked = np.stack(curves)
-    mean, std = stacked.mean(0), stacked.std(0)
+    mean, std = stacked.mean(0), (stacked.std(0, ddof=1) if len(stacked) > 1 else np.zeros(stacked.shape[1]))
     ax.plot(x, mean, color=COLORS[method], label=METHODS[method].label)
     ax.fill_between(x, mean - std, mean + std, color=COLORS[method], alpha=0.2)
 
@@ -362,9 +465,17 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
     os.makedirs(args.out_dir, exist_ok=True)
     finished = [r for r in runs if is_finished(r, args.runs_dir)]
     unfinished = [r for r in runs if r not in finished]
-    teacher_steps = 0
+    teacher_steps, teacher_cost_note = 0, ""
     if any(METHODS[r.method].uses_teacher for r in finished):
-        teacher_steps = int(load_teacher(args.teacher)[1]["total_timesteps"])
+        teacher_meta = load_teacher(args.teacher)[1]
+        if "cost" in teacher_meta:  # training, validation and test episodes: every env step the teacher took
+            teacher_steps = int(teacher_meta["cost"]["env_steps"])
+            teacher_cost_note = (f"the teacher's {teacher_steps:,} env steps: {teacher_meta['cost']['train_env_steps']:,} of training, "
+                                 f"{teacher_meta['cost']['validation_env_steps']:,} of validation and {teacher_meta['cost']['test_env_steps']:,} of its test")
+        else:
+            teacher_steps = int(teacher_meta["total_timesteps"])
+            teacher_cost_note = (f"the teacher's {teacher_steps:,} training steps only; this teacher file does not record its validation "
+                                 "and test steps, so the cost is a lower bound")
     rows = [run_metrics(r, args, teacher_steps) for r in finished]
     with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])
@@ -383,41 +494,58 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
         f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
         else "- wall time: not measured by this command (report written from finished runs)",
         "- every return below is the raw environment return; shaped returns are never reported as scores",
+        "- ± is the sample standard deviation over seeds (ddof=1)",
         "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
+        "- on CPU(s): " + ", ".join(sorted({f"{r['cpu']}" for r in rows})) + " (runs are bitwise reproducible on one CPU model, "
+        "not across models: float kernels differ)",
     ]
     for run in unfinished:
         log = os.path.join(run.folder(args.runs_dir), "log.txt")
         lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
     lines += [
         "",
-        "## Tables 1 and 2: ours beside the paper's claims (mean ± std over seeds)",
+        f"## Tables 1 and 2: ours beside the paper's claims (mean ± sample std over {len(args.seeds)} seeds)",
         "",
         f"Metric 1, episodes to solve: first episode at which the {args.window}-episode moving average of the raw return "
         f"reaches {args.threshold:g}; a run that never does counts as its episode count N and shows as `>N` (so `>` marks "
-        f"a mean that is a lower bound). Metric 2: mean raw return over the last {args.window} episodes. Metric 3, "
+        f"a mean that is a lower bound). Env steps to solve: the student's env step at that episode's end, censored at the "
+        f"run's steps the same way; unlike episodes it does not depend on episode length (regret, a per-step penalty, makes "
+        f"episodes shorter). Metric 2: mean raw return over the last {args.window} episodes. Metric 3, "
         f"stability: std of the {args.window}-episode moving average over the second half of the run's episodes.",
         "",
-        "| method | episodes to solve | paper | final avg raw return | paper | stability | per-seed episodes to solve |",
+        "| method | env steps to solve | episodes to solve | paper | final avg raw return | paper | stability |",
         "|---|---|---|---|---|---|---|",
     ]
     for m in methods:
         rs = by_method[m]
         spec = METHODS[m]
-        lines.append(f"| {spec.label} | {fmt_solve(rs)} | {spec.paper_solve or '–'} | {fmt_mean_std([r['final_100_return'] for r in rs])} "
-                     f"| {spec.paper_final or '–'} | {fmt_mean_std([r['stability'] for r in rs])} | {per_seed_solve(rs)} |")
+        lines.append(f"| {spec.label} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} | {fmt_solve(rs)} | {spec.paper_solve or '–'} "
+                     f"| {fmt_mean_std([r['final_100_return'] for r in rs])} | {spec.paper_final or '–'} "
+                     f"| {fmt_mean_std([r['stability'] for r in rs])} |")
+    lines += ["", "Per seed (" + ", ".join(map(str, args.seeds)) + "):", "", "| method | env steps to solve | episodes to solve |", "|---|---|---|"]
+    lines += [f"| {METHODS[m].label} | {per_seed_solve(by_method[m], 'env_steps_to_solve', 1000, 'k')} | {per_seed_solve(by_method[m])} |"
+              for m in methods]
     lines += ["", "## Robust statistics (rliable's definitions, computed with scipy)", "",
-              "| method | IQM final avg raw return [95% CI] | P(method > PPO) on final return [95% CI] | per-seed final avg raw return |",
-              "|---|---|---|---|"]
+              "P(method > PPO) is P(X > Y) + P(X = Y)/2 over pairs of runs; its interval is a 95% percentile bootstrap. With 5 runs "
+              "a side, an interval marked degenerate has shrunk to a point because every resample orders the runs alike: it says "
+              "nothing of uncertainty, so the exact two-sided Mann-Whitney p-value stands beside it (its smallest possible value "
+              "for 5 against 5 is 2/252 = 0.008).", "",
+              "| method | IQM final avg raw return [95% CI] | P(method > PPO) on final return [95% CI] | Mann-Whitney p (exact) "
+              "| per-seed final avg raw return |",
+              "|---|---|---|---|---|"]
     for m in methods:
         finals = np.array([r["final_100_return"] for r in by_method[m]])
         iqm, (lo, hi) = iqm_with_ci(finals, args.bootstrap_resamples)
-        poi_text = "–"
+        poi_text, p_text = "–", "–"
         if m != "ppo" and "ppo" in by_method:
             baseline = np.array([r["final_100_return"] for r in by_method["ppo"]])
             poi, (plo, phi) = probability_of_improvement(finals, baseline, args.bootstrap_resamples)
-            poi_text = f"{poi:.2f} [{plo:.2f}, {phi:.2f}]"
-        lines.append(f"| {METHODS[m].label} | {iqm:.1f} [{lo:.1f}, {hi:.1f}] | {poi_text} | {', '.join(f'{x:.1f}' for x in finals)} |")
-    lines += ["", "## Sample cost", "", "| method | student env steps a run | including the teacher's training steps | SPS (mean) |", "|---|---|---|---|"]
+            poi_text, p_text = f"{poi:.2f} {fmt_ci(plo, phi)}", f"{mann_whitney_exact_p(finals, baseline):.3f}"
+        lines.append(f"| {METHODS[m].label} | {iqm:.1f} {fmt_ci(lo, hi, 1)} | {poi_text} | {p_text} | {', '.join(f'{x:.1f}' for x in finals)} |")
+    lines += ["", "## Sample cost", ""]
+    if teacher_cost_note:
+        lines += [f"A teacher-using method's cost counts {teacher_cost_note}.", ""]
+    lines += ["| method | student env steps a run | including the teacher's | SPS (mean) |", "|---|---|---|---|"]
     for m in methods:
         rs = by_method[m]
         sps = [r["sps"] for r in rs if r["sps"]]
@@ -441,18 +569,28 @@ def check_args(args: Args):
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
-    if args.workers < 1 or args.total_timesteps < 1 or not args.seeds:
-        raise UserError("--workers and --total-timesteps must be positive and --seeds not empty")
+    check_flags(args, positive=("workers", "total_timesteps", "window", "bootstrap_resamples"))
+    if not args.seeds or len(set(args.seeds)) != len(args.seeds):
+        raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
     if any(METHODS[m].uses_teacher for m in args.methods):
         load_teacher(args.teacher)  # refuse a bad teacher before starting dozens of runs
 
 
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
-    runs = plan_runs(args)
-    grid_seconds = None if args.report_only else run_grid(runs, args, made_by["code_version"])
-    return write_report(runs, args, grid_seconds, made_by)
+    writable_dir(args.out_dir, "--out-dir")  # before the grid, not after it
+    lock = GridLock(writable_dir(args.runs_dir, "--runs-dir"))
+    try:
+        runs = plan_runs(args)
+        grid_seconds, failed = (None, []) if args.report_only else run_grid(runs, args, made_by["code_version"])
+        rows = write_report(runs, args, grid_seconds, made_by)
+    finally:
+        lock.release()
+    if failed:
+        raise RunError(f"{len(failed)} of {len(runs)} runs failed ({', '.join(name for name, _ in failed[:3])}"
+                       f"{', ...' if len(failed) > 3 else ''}); the report lists them, their logs say why")
+    return rows
 
 
 if __name__ == "__main__":
-    run_command(main, tyro.cli(Args), check_args, "stopped; finished runs are kept and will not be rerun")
+    run_command(main, parse_args(Args), check_args, "stopped; finished runs are kept and will not be rerun")

@@ -22,13 +22,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 
 from common.checkpoint import provenance
-from common.cli import UserError, run_command
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
-from common.metrics import EpisodeLog, write_summary
+from common.metrics import EpisodeLog, new_run_dir, write_summary
 from common.networks import NumpyMLP
 from common.teacher import QNetwork, load_teacher, save_teacher
 
@@ -124,20 +123,18 @@ class ReplayBuffer:
 
 
 def check_args(args: Args):
-    if args.total_timesteps <= 0 or args.batch_size <= 0 or args.buffer_size <= 0:
-        raise UserError("--total-timesteps, --batch-size and --buffer-size must be positive")
-    if args.train_frequency <= 0 or args.gradient_steps <= 0 or args.target_network_frequency <= 0:
-        raise UserError("--train-frequency, --gradient-steps and --target-network-frequency must be positive")
-    if not (0 <= args.end_e <= 1 and 0 <= args.start_e <= 1 and 0 <= args.exploration_fraction <= 1):
-        raise UserError("--start-e, --end-e and --exploration-fraction must be in [0, 1]")
-    if args.eval_episodes <= 0 or args.test_episodes <= 0 or args.eval_interval <= 0:
-        raise UserError("--eval-interval, --eval-episodes and --test-episodes must be positive")
+    check_flags(args, positive=("total_timesteps", "batch_size", "buffer_size", "train_frequency", "gradient_steps",
+                                "target_network_frequency", "eval_interval", "eval_episodes", "test_episodes", "threads",
+                                "learning_rate", "max_grad_norm"),
+                non_negative=("learning_starts", "progress_interval"), unit_interval=("gamma", "start_e", "end_e", "exploration_fraction"))
+    if not all(isinstance(h, int) and h > 0 for h in args.hidden_sizes) or not args.hidden_sizes:
+        raise UserError(f"--hidden-sizes must be positive whole numbers, not {args.hidden_sizes}")
 
 
 def evaluate_file(path: str, episodes: int):
     q_network, meta = load_teacher(path)
     returns, _ = evaluate_policy(greedy(q_network), meta["env_id"], episodes, EVAL_SEED_OFFSET)
-    result = summarize_returns(returns)
+    result = summarize_returns(returns, meta["env_id"])
     print(json.dumps({"teacher": path, "env_id": meta["env_id"], **result}))
     return result
 
@@ -145,9 +142,6 @@ def evaluate_file(path: str, episodes: int):
 def main(args: Args):
     if args.evaluate:
         return evaluate_file(args.evaluate, args.test_episodes)
-    run_name = args.run_name or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-    run_dir = os.path.join(args.runs_dir, run_name)
-    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
     made_by = provenance()  # read now: later edits to the work tree must not change what made this run
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -158,6 +152,8 @@ def main(args: Args):
 
     from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
 
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
     writer = SummaryWriter(run_dir)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     episode_log = EpisodeLog(run_dir)
@@ -169,11 +165,13 @@ def main(args: Args):
     buffer = ReplayBuffer(args.buffer_size, obs_dim)
     rng = np.random.default_rng(args.seed)
     best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
+    validation_steps = 0  # env steps of the validation episodes: part of the teacher's cost
 
     obs = envs.reset(seed=args.seed)
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
     try:
         for global_step in range(1, args.total_timesteps + 1):
+            raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps), global_step)
             if global_step <= args.learning_starts or rng.random() < epsilon:
                 actions = rng.integers(0, n_actions, envs.num_envs)
@@ -201,6 +199,7 @@ def main(args: Args):
                     nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm, foreach=True)
                     optimizer.step()
                 if global_step % 1000 == 0:
+                    check_finite("TD loss", td_loss, global_step, "is the learning rate too large?")  # a NaN here spreads to every weight
                     writer.add_scalar("losses/td_loss", td_loss.item(), global_step)
                     writer.add_scalar("losses/q_values", q_taken.mean().item(), global_step)
                     writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
@@ -208,7 +207,10 @@ def main(args: Args):
                 target_network.load_state_dict(q_network.state_dict())
 
             if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
-                returns, _ = evaluate_policy(greedy(q_network), args.env_id, args.eval_episodes, VALIDATION_SEED_OFFSET)
+                for name, weight in q_network.state_dict().items():
+                    check_finite(f"weight ({name})", weight, global_step)
+                returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.eval_episodes, VALIDATION_SEED_OFFSET)
+                validation_steps += int(lengths.sum())
                 writer.add_scalar("eval/mean_return", returns.mean(), global_step)
                 if returns.mean() > best["mean_return"]:
                     best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": global_step}
@@ -224,20 +226,24 @@ def main(args: Args):
 
     train_seconds = time.time() - start_time
     q_network.load_state_dict(best["state_dict"])
-    returns, _ = evaluate_policy(greedy(q_network), args.env_id, args.test_episodes, EVAL_SEED_OFFSET)
-    evaluation = {**summarize_returns(returns), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
+    returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.test_episodes, EVAL_SEED_OFFSET)
+    evaluation = {**summarize_returns(returns, args.env_id), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
                   "chosen_at_step": best["global_step"], "validation_mean_return": best["mean_return"]}
+    # every env step the teacher cost: training, validation (choosing the best network) and its test
+    cost = dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps, test_env_steps=int(lengths.sum()),
+                env_steps=args.total_timesteps + validation_steps + int(lengths.sum()))
     meta = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes),
-                total_timesteps=args.total_timesteps, seed=args.seed, evaluation=evaluation,
+                total_timesteps=args.total_timesteps, seed=args.seed, evaluation=evaluation, cost=cost,
                 train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds), **made_by)
     save_teacher(save_path, q_network, meta)
     with open(os.path.splitext(save_path)[0] + ".json", "w") as f:
         json.dump(meta, f, indent=2)
     write_summary(run_dir, dict(args=vars(args), teacher=save_path, **meta))
     print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
-          f"+- {evaluation['std_return']:.1f}, landing rate {evaluation['landing_rate']:.0%} over {args.test_episodes} episodes")
+          f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
+          f"cost {cost['env_steps']:,} env steps in all")
     return save_path
 
 
 if __name__ == "__main__":
-    run_command(main, tyro.cli(Args), check_args, "stopped; what was logged so far is kept in its run folder")
+    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")

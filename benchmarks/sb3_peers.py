@@ -17,12 +17,12 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import tyro  # noqa: E402
 
 import ppo_baseline  # noqa: E402
 import train_teacher  # noqa: E402
 from common.checkpoint import provenance  # noqa: E402
-from common.metrics import EpisodeLog, write_summary  # noqa: E402
+from common.cli import check_flags, parse_args, run_command  # noqa: E402
+from common.metrics import EpisodeLog, new_run_dir, write_summary  # noqa: E402
 
 
 @dataclass
@@ -65,9 +65,7 @@ def main(args: Args):
 
     torch.set_num_threads(args.threads)
     made_by = provenance()
-    run_name = args.run_name or f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}"
-    run_dir = os.path.join(args.runs_dir, run_name)
-    os.makedirs(run_dir, exist_ok=True)
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}")
     env = Monitor(gym.make(args.env_id), os.path.join(run_dir, "monitor.csv"))
     model, ours = make_model(args, env)
     total = args.total_timesteps or ours.total_timesteps
@@ -87,5 +85,9 @@ def main(args: Args):
           f"final-100 mean raw return {log.recent_mean():.1f}")
 
 
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "threads"))
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    run_command(main, parse_args(Args), check_args)

@@ -16,9 +16,10 @@ import tempfile
 from dataclasses import dataclass
 from typing import Literal
 
-import tyro
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from common.cli import RunError, check_flags, parse_args, run_command  # noqa: E402
 SUITES = {
     # name: [(label, command)]; the first entry is the peer every ratio is against
     "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo"]),
@@ -39,8 +40,8 @@ class Args:
     """environment steps of every run"""
     seed: int = 42
     """seed of every run"""
-    repeats: int = 1
-    """runs of each script, interleaved (peer, ours, peer, ours, ...); the report gives the median"""
+    repeats: int = 3
+    """runs of each script, interleaved (peer, ours, peer, ours, ...); a ratio is taken within each repeat, the headline is their median"""
     out: str | None = None
     """also write the table to this markdown file"""
 
@@ -53,12 +54,18 @@ def measure(command: list, args: Args, scratch: str, name: str) -> dict:
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
-        raise SystemExit(f"error: {' '.join(command)} failed: {proc.stderr.read().decode().strip().splitlines()[-1:]}")
+        last = proc.stderr.read().decode().strip().splitlines()[-1:]
+        raise RunError(f"{' '.join(command)} failed: {last[0] if last else f'exit {proc.returncode}'}")
     with open(os.path.join(scratch, name, "summary.json")) as f:
         summary = json.load(f)
     # the share of its time a ppo_prm.py run spent on the score, timed inside the run
     prm_share = summary["prm_seconds"] / summary["seconds"] if "prm_seconds" in summary else None
     return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024, "prm_share": prm_share}
+
+
+def within_repeat_ratios(results: dict, label: str, peer_label: str) -> list:
+    """SPS of label over SPS of the peer, one ratio per repeat: the two ran back to back, under the same load."""
+    return [ours["sps"] / peer["sps"] for ours, peer in zip(results[label], results[peer_label])]
 
 
 def main(args: Args):
@@ -73,18 +80,19 @@ def main(args: Args):
                 results[label].append(result)
                 print(f"{label:<22} run {repeat + 1}: {result['sps']:>6} SPS, peak {result['peak_mb']:.0f} MB", flush=True)
     peer_label = entries[0][0]
-    peer_sps = statistics.median(r["sps"] for r in results[peer_label])
     lines = [f"Suite {args.suite}: {args.total_timesteps:,} steps, seed {args.seed}, {args.repeats} run(s) each, one thread a process",
-             "", f"| script | SPS (median) | ratio to {peer_label} | peak memory MB (max) |", "|---|---|---|---|"]
+             "", f"Each ratio is taken within one repeat (the scripts ran back to back); the headline is the median of those ratios.", "",
+             f"| script | SPS per repeat | ratio to {peer_label}, median of repeats | ratio per repeat | peak memory MB (max) |",
+             "|---|---|---|---|---|"]
     for label, _ in entries:
-        sps = statistics.median(r["sps"] for r in results[label])
+        ratios = within_repeat_ratios(results, label, peer_label)
         peak = max(r["peak_mb"] for r in results[label])
-        lines.append(f"| {label} | {sps:.0f} | {sps / peer_sps:.2f}x | {peak:.0f} |")
+        lines.append(f"| {label} | {', '.join(str(r['sps']) for r in results[label])} | {statistics.median(ratios):.2f}x "
+                     f"| {', '.join(f'{x:.2f}' for x in ratios)} | {peak:.0f} |")
     if args.suite == "ppo":
-        base = statistics.median(r["sps"] for r in results["ppo_baseline.py"])
-        prm = statistics.median(r["sps"] for r in results["ppo_prm.py (regret, alpha 0)"])
+        prm = statistics.median(within_repeat_ratios(results, "ppo_prm.py (regret, alpha 0)", "ppo_baseline.py"))
         shares = [r["prm_share"] for label in results if label.startswith("ppo_prm.py") for r in results[label]]
-        lines += ["", f"PRM's cost: with alpha 0 (same trajectory as the baseline) ppo_prm.py runs at {prm / base:.1%} of "
+        lines += ["", f"PRM's cost: with alpha 0 (same trajectory as the baseline) ppo_prm.py runs at {prm:.1%} of "
                   "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too. "
                   f"Timed inside the runs, computing the score took {min(shares):.1%} to {max(shares):.1%} of a ppo_prm.py run's time."]
     text = "\n".join(lines)
@@ -95,5 +103,9 @@ def main(args: Args):
             f.write(f"Command: `python benchmarks/speed.py {' '.join(sys.argv[1:])}`\n\n{text}\n")
 
 
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "repeats"))
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    run_command(main, parse_args(Args), check_args)

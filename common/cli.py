@@ -1,11 +1,21 @@
 """How scripts refuse bad input and stop: one line on stderr and a non-zero exit, never a traceback."""
 
+import contextlib
+import io
+import math
+import re
 import signal
 import sys
+
+import numpy as np
 
 
 class UserError(Exception):
     """An error caused by the user's input (a flag, a file); its message is shown as one line."""
+
+
+class RunError(Exception):
+    """A run that went wrong while running (a non-finite loss, weight or reward): shown as one line, exit 1."""
 
 
 def exit_with_error(message: str, code: int = 2):
@@ -17,19 +27,91 @@ def warn(message: str):
     print(f"warning: {message}", file=sys.stderr)
 
 
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def parse_args(args_cls, argv=None):
+    """tyro.cli(args_cls), with a parse error (unknown flag, bad value, invalid choice) told in one line."""
+    import tyro
+
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(args_cls, args=argv)
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+            raise
+        # tyro draws a box: a title, the message, a rule, a pointer to --help; keep the message
+        lines = [re.sub(r"^[\s│╭╮╰╯─-]+|[\s│╭╮╰╯─-]+$", "", line) for line in captured.getvalue().splitlines()]
+        lines = [line for line in lines if line]
+        message = " ".join(line for line in lines[1:] if not line.startswith("For full helptext") and "--help" not in line)
+        exit_with_error(message or " ".join(lines) or "could not parse the command line", 2)
+
+
+def check_flags(args, positive=(), non_negative=(), unit_interval=()):
+    """UserError for the first flag out of its range; every float flag must be finite (None passes)."""
+    for name, value in vars(args).items():
+        values = value if isinstance(value, (tuple, list)) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            raise UserError(f"{flag(name)} must be a finite number, not {value}")
+    rules = [(positive, lambda v: v > 0, "> 0"), (non_negative, lambda v: v >= 0, ">= 0"),
+             (unit_interval, lambda v: 0 <= v <= 1, "in [0, 1]")]
+    for names, ok, wanted in rules:
+        for name in names:
+            value = getattr(args, name)
+            if value is not None and not ok(value):
+                raise UserError(f"{flag(name)} must be {wanted}, not {value}")
+
+
+def check_finite(what: str, values, global_step: int, hint: str = ""):
+    """RunError when values (a number, numpy array or tensor) hold a NaN or an infinity: a run must never
+    go on, or end looking normal, after that."""
+    finite = bool(np.isfinite(values).all()) if not hasattr(values, "isfinite") else bool(values.isfinite().all())
+    if not finite:
+        raise RunError(f"non-finite {what} at step {global_step}; the run is stopped" + (f" ({hint})" if hint else ""))
+
+
+# A stop (Ctrl-C, SIGTERM) only sets this flag; the loops check it at safe points with raise_if_stopped().
+# Raising from the handler itself could land inside a C destructor (Box2D's) and be swallowed there.
+_stop_requested = False
+
+
+def _request_stop(signum, frame):
+    global _stop_requested
+    if _stop_requested:  # a second signal: the user insists, stop at once
+        raise KeyboardInterrupt
+    _stop_requested = True
+
+
+def stop_requested() -> bool:
+    return _stop_requested
+
+
+def raise_if_stopped():
+    """At a safe point of a loop: unwind as a stop if a signal asked for one."""
+    if _stop_requested:
+        raise KeyboardInterrupt
+
+
 def run_command(main, args, check_args=None, stopped_message: str = "stopped"):
-    """Run main(args) as a command: bad input (UserError) and a stop (Ctrl-C, or SIGTERM as from kill or a
-    scheduler) each end in one line, not a traceback; a stop unwinds, so logs are flushed and closed."""
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    """Run main(args) as a command: bad input (UserError), a failed run (RunError), a file system error and a
+    stop (Ctrl-C, or SIGTERM as from kill or a scheduler) each end in one line, not a traceback; a stop
+    unwinds, so logs are flushed and closed."""
+    signal.signal(signal.SIGTERM, _request_stop)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # leave an inherited "ignore" as it is
+        signal.signal(signal.SIGINT, _request_stop)
+    np.seterr(over="ignore", invalid="ignore")  # no warning lines: check_finite stops a run on such values, in one line
     try:
         if check_args is not None:
             check_args(args)
         return main(args)
     except UserError as e:
         exit_with_error(str(e))
+    except RunError as e:
+        exit_with_error(str(e), 1)
+    except OSError as e:  # a full disk, a read-only or vanished folder: what and where, in one line
+        exit_with_error(f"{e.strerror or type(e).__name__}: {e.filename or e}", 1)
     except KeyboardInterrupt:
         exit_with_error(stopped_message, 130)
-
-
-def _raise_keyboard_interrupt(signum, frame):
-    raise KeyboardInterrupt

@@ -6,11 +6,6 @@ import numpy as np
 from common.cli import UserError
 
 
-def make_env(env_id: str, capture_video: bool = False, video_dir: str = "") -> gym.Env:
-    """One env; with capture_video it records episodes to video_dir."""
-    if capture_video:
-        return gym.wrappers.RecordVideo(gym.make(env_id, render_mode="rgb_array"), video_dir)
-    return gym.make(env_id)
 
 
 class SameStepEnvs:
@@ -25,12 +20,13 @@ class SameStepEnvs:
     rewards, so the episodes reported are always raw returns.
     """
 
-    def __init__(self, env_id: str, num_envs: int = 1, capture_video: bool = False, video_dir: str = ""):
+    def __init__(self, env_id: str, num_envs: int = 1):
         try:
             gym.spec(env_id)
         except gym.error.Error as e:
             raise UserError(f"unknown environment {env_id!r} ({e})")
-        self.envs = [make_env(env_id, capture_video and i == 0, video_dir) for i in range(num_envs)]
+        self.env_id = env_id
+        self.envs = [gym.make(env_id) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
@@ -38,6 +34,11 @@ class SameStepEnvs:
             raise UserError(f"{env_id} has a {type(self.single_action_space).__name__} action space; only Discrete is supported")
         self.obs_dim = int(np.prod(self.single_observation_space.shape))
         self.returns, self.lengths = np.zeros(num_envs), np.zeros(num_envs, np.int64)
+
+    def record_video(self, video_dir: str):
+        """Record the first env's episodes to video_dir (call before reset)."""
+        self.envs[0].close()
+        self.envs[0] = gym.wrappers.RecordVideo(gym.make(self.env_id, render_mode="rgb_array"), video_dir)
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """First observations, shape (num_envs, obs_dim); env i is seeded with seed + i."""

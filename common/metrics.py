@@ -6,23 +6,64 @@ runs shaped_return (what the student was trained on, never a score).
 """
 
 import csv
+import glob
 import json
 import os
 
 import numpy as np
+
+from common.cli import UserError
 
 EPISODE_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"
 EPISODE_COLUMNS = ["episode", "global_step", "return", "length"]
 
 
+def holds_a_run(folder: str) -> bool:
+    """Whether a folder holds (part of) a run: its episode file, summary or TensorBoard events."""
+    return (os.path.exists(os.path.join(folder, EPISODE_FILE)) or os.path.exists(os.path.join(folder, SUMMARY_FILE))
+            or bool(glob.glob(os.path.join(folder, "events.out.tfevents.*"))))
+
+
+def new_run_dir(runs_dir: str, run_name: str | None, default_name: str) -> str:
+    """The folder of a new run, made and checked writable now, before the run starts.
+
+    A folder that already holds a run is never written into: a chosen --run-name is refused, and a
+    default name that is taken (two runs started in the same second) gets a suffix.
+    """
+    if os.path.exists(runs_dir) and not os.path.isdir(runs_dir):
+        raise UserError(f"--runs-dir {runs_dir} is a file, not a folder")
+    folder = os.path.join(runs_dir, run_name or default_name)
+    if run_name is not None and holds_a_run(folder):
+        raise UserError(f"{folder} already holds a run; choose another --run-name or remove that folder (nothing was overwritten)")
+    suffix = 2
+    while holds_a_run(folder):
+        folder, suffix = os.path.join(runs_dir, f"{default_name}_{suffix}"), suffix + 1
+    return writable_dir(folder, "the run folder")
+
+
+def writable_dir(folder: str, what: str) -> str:
+    """folder, made if missing, after a test write; UserError in one line if it cannot be written."""
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise UserError(f"{what} {folder} is a file, not a folder")
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe = os.path.join(folder, f".write-test{os.getpid()}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise UserError(f"cannot write {what} {folder}: {e.strerror}")
+    return folder
+
+
 class EpisodeLog:
-    """Appends one row per finished episode to the run's episodes.csv."""
+    """Appends one row per finished episode to the run's episodes.csv (a new file: an old one is never truncated)."""
 
     def __init__(self, run_dir: str, extra_columns=()):
         os.makedirs(run_dir, exist_ok=True)
         self.columns = EPISODE_COLUMNS + list(extra_columns)
-        self.file = open(os.path.join(run_dir, EPISODE_FILE), "w", newline="")
+        self.file = open(os.path.join(run_dir, EPISODE_FILE), "x", newline="")
         self.writer = csv.writer(self.file)
         self.writer.writerow(self.columns)
         self.returns = []
@@ -48,11 +89,16 @@ def read_episodes(run_dir: str) -> dict:
 
 
 def write_summary(run_dir: str, summary: dict):
-    """summary.json marks a run as finished; written last, atomically."""
-    tmp = os.path.join(run_dir, SUMMARY_FILE + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(tmp, os.path.join(run_dir, SUMMARY_FILE))
+    """summary.json marks a run as finished; written last, atomically, by the run's own process."""
+    tmp = os.path.join(run_dir, f"{SUMMARY_FILE}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w") as f:
+            json.dump(summary, f, indent=2)
+        os.replace(tmp, os.path.join(run_dir, SUMMARY_FILE))
+    except OSError:  # a full disk: no half-written summary, and no temporary file, is left behind
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def moving_average(returns: np.ndarray, window: int = 100) -> np.ndarray:
@@ -71,6 +117,19 @@ def episodes_to_solve(returns: np.ndarray, threshold: float = 200.0, window: int
     if len(hits):
         return int(hits[0]) + window, True
     return len(returns), False
+
+
+def steps_to_solve(returns: np.ndarray, global_steps: np.ndarray, total_steps: int, threshold: float = 200.0, window: int = 100):
+    """(env step, solved): the env step at which the `window`-episode moving average first reaches threshold.
+
+    Unlike episodes to solve, this does not depend on how long the episodes are (a per-step penalty such as
+    regret makes them shorter). A run that never gets there is censored at total_steps, shown as '>N'.
+    """
+    ma = moving_average(returns, window)
+    hits = np.flatnonzero(ma >= threshold)
+    if len(hits):
+        return int(global_steps[hits[0] + window - 1]), True
+    return int(total_steps), False
 
 
 def final_average(returns: np.ndarray, last: int = 100) -> float:

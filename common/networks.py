@@ -62,18 +62,18 @@ def sample_categorical(logits: np.ndarray, gumbel_noise: np.ndarray) -> np.ndarr
 
 
 class FlatAdam:
-    """Adam over all of a module's parameters held in one flat tensor, clipping the gradient's global
-    norm before each step.
+    """Adam over all of a module's parameters held in one flat tensor, with the global-norm gradient clipping
+    that goes before it.
 
-    The update is torch.optim.Adam(fused=True)'s (its kernel, a private op of the pinned torch, called
-    directly; no weight decay, no amsgrad) after nn.utils.clip_grad_norm_'s; a test holds the two equal. It is written out because on
-    these 64-64 nets torch.optim's per-call bookkeeping, per-tensor clipping and zeroing cost ~140 us of
-    a ~950 us PPO minibatch step; here the step is four operations on one flat tensor. Each parameter
-    becomes a view into the flat tensor and each .grad a view into its gradient, which backward fills
-    in place.
+    step() is torch.optim.Adam(fused=True)'s update (its kernel, a private op of the pinned torch, called
+    directly; no weight decay, no amsgrad) and clip_grad_norm() is nn.utils.clip_grad_norm_'s; a test holds the
+    pair equal to torch's. It is written out because on these 64-64 nets torch.optim's per-call bookkeeping,
+    per-tensor clipping and zeroing cost ~140 us of a ~950 us PPO minibatch step; here each is a few operations
+    on one flat tensor. Each parameter becomes a view into the flat tensor and each .grad a view into its
+    gradient, which backward fills in place.
     """
 
-    def __init__(self, module: nn.Module, lr: float, eps: float = 1e-8, betas=(0.9, 0.999), max_grad_norm: float | None = None):
+    def __init__(self, module: nn.Module, lr: float, eps: float = 1e-8, betas=(0.9, 0.999)):
         params = list(module.parameters())
         self.flat = torch.cat([p.detach().reshape(-1) for p in params]).requires_grad_()
         self.flat.grad = torch.zeros_like(self.flat)
@@ -82,21 +82,24 @@ class FlatAdam:
             p.data = self.flat.data[offset : offset + p.numel()].view_as(p)
             p.grad = self.flat.grad[offset : offset + p.numel()].view_as(p)
             offset += p.numel()
-        self.lr, self.eps, self.betas, self.max_grad_norm = lr, eps, betas, max_grad_norm
+        self.lr, self.eps, self.betas = lr, eps, betas
         self.exp_avg, self.exp_avg_sq = torch.zeros_like(self.flat), torch.zeros_like(self.flat)
         self.steps = torch.zeros(())  # a tensor, as the fused kernel counts steps in place
 
     def zero_grad(self):
         self.flat.grad.zero_()  # in place: the parameters' .grad are views of it
 
+    def clip_grad_norm(self, max_norm: float) -> float:
+        """Scale the gradient down to global norm max_norm if it is longer (clip_grad_norm_'s factor, capped at 1)."""
+        norm = torch.linalg.vector_norm(self.flat.grad).item()
+        clip = max_norm / (norm + 1e-6)  # in Python: dividing by a tensor costs 10 us more
+        if clip < 1.0:
+            self.flat.grad.mul_(clip)
+        return norm
+
     def step(self):
-        grad = self.flat.grad
         with torch.no_grad():
-            if self.max_grad_norm is not None:  # clip_grad_norm_'s factor, which it caps at 1 (a no-op)
-                clip = self.max_grad_norm / (torch.linalg.vector_norm(grad).item() + 1e-6)  # in Python: 10 us less
-                if clip < 1.0:
-                    grad.mul_(clip)
             self.steps += 1
-            torch._fused_adam_([self.flat], [grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
+            torch._fused_adam_([self.flat], [self.flat.grad], [self.exp_avg], [self.exp_avg_sq], [], [self.steps],
                                lr=self.lr, beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0, eps=self.eps,
                                amsgrad=False, maximize=False)

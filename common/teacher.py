@@ -10,13 +10,12 @@ import os
 import torch
 import torch.nn as nn
 
-from common.checkpoint import check_env_match, load_checkpoint, load_weights, save_checkpoint
-from common.cli import UserError
+from common.checkpoint import NETWORK_META, check_env_match, check_network_meta, load_checkpoint, load_weights, save_checkpoint
 from common.networks import mlp
 
 # The shipped teacher, found from any working directory.
 DEFAULT_TEACHER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "teachers", "LunarLander-v3.pt")
-REQUIRED_META = ("env_id", "obs_dim", "n_actions", "hidden_sizes", "total_timesteps", "seed")
+REQUIRED_META = {**NETWORK_META, "total_timesteps": int, "seed": int}
 
 
 class QNetwork(nn.Module):
@@ -40,13 +39,11 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
     """(frozen QNetwork in eval mode, metadata); UserError in one line if the file does not fit."""
     payload = load_checkpoint(path, "teacher")
     meta = payload["meta"]
-    missing = [k for k in REQUIRED_META if k not in meta]
-    if missing:
-        raise UserError(f"{path} is a teacher file without {', '.join(missing)}")
+    check_network_meta(meta, path, REQUIRED_META)
     if env_id is not None:
         check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
     with torch.random.fork_rng(devices=[]):  # its random init is overwritten: it must not move the caller's RNG
         q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
-    load_weights(q_network, payload, path)
+    load_weights(q_network, payload, path, probe_dim=meta["obs_dim"])
     q_network.eval().requires_grad_(False)
     return q_network, meta

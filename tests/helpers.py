@@ -11,6 +11,20 @@ from common.teacher import QNetwork, save_teacher
 ROOT = __file__.rsplit("/tests/", 1)[0]
 
 
+def ppo_scripts() -> list:
+    """Every discrete-action PPO method file (ppo_*.py), so a new method is tested without editing a list."""
+    import glob
+    import os
+
+    return sorted(os.path.basename(p) for p in glob.glob(os.path.join(ROOT, "ppo_*.py")) if not p.endswith("_continuous.py"))
+
+
+def script_modules() -> list:
+    import importlib
+
+    return [importlib.import_module(name[: -len(".py")]) for name in ppo_scripts()]
+
+
 class CounterEnv(gym.Env):
     """obs = [t, episode number]; reward 1 a step. Odd episodes terminate at t = 3, even ones are
     truncated by the time limit at t = 5 (registered with max_episode_steps=5)."""
@@ -58,3 +72,27 @@ def short_run(args_cls, tmp_path, name, **overrides):
 def run_script(*argv, cwd=None):
     """Run a script as a user would; returns the CompletedProcess (text output)."""
     return subprocess.run([sys.executable, *argv], cwd=cwd or ROOT, capture_output=True, text=True, timeout=300)
+
+
+def run_in_process(module, argv, capsys):
+    """(exit code, stderr) of `python <module> argv`, run in this process through the script's own parse_args,
+    check_args and run_command: seconds cheaper than a new process. Only for commands that stop early (bad
+    input): a valid one would run. The signal handlers and numpy error state run_command sets are restored."""
+    import signal
+
+    from common import cli
+
+    saved_signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    saved_numpy = np.geterr()
+    capsys.readouterr()
+    try:
+        cli.run_command(module.main, cli.parse_args(module.Args, argv), getattr(module, "check_args", None))
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    finally:
+        for s, handler in saved_signals.items():
+            signal.signal(s, handler)
+        np.seterr(**saved_numpy)
+        cli._stop_requested = False
+    return code, capsys.readouterr().err

@@ -6,12 +6,11 @@ import torch
 import torch.nn as nn
 
 import ppo_baseline
-import ppo_prm
 from common.env import SameStepEnvs
 from common.networks import NumpyMLP, mlp
-from tests.helpers import CounterEnv  # noqa: F401  (registers Counter-v0)
+from tests.helpers import CounterEnv, script_modules  # noqa: F401  (CounterEnv registers Counter-v0)
 
-SCRIPTS = [ppo_baseline, ppo_prm]
+SCRIPTS = script_modules()  # every ppo_*.py: they carry the same PPO code by design
 
 
 def reference_gae(rewards, values, outcomes, last_value, gamma, lam):
@@ -118,7 +117,7 @@ def test_flat_adam_trains_exactly_like_torch_adam_with_clipping():
     flat_agent.load_state_dict(reference.state_dict())
     initial = {k: v.clone() for k, v in reference.state_dict().items()}
     torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2, eps=1e-5, fused=True)
-    flat_adam = FlatAdam(flat_agent, lr=1e-2, eps=1e-5, max_grad_norm=0.5)
+    flat_adam = FlatAdam(flat_agent, lr=1e-2, eps=1e-5)
     for _ in range(20):
         obs, actions, target = torch.randn(64, 8), torch.randint(0, 4, (64,)), torch.randn(64)
         for agent in (reference, flat_agent):
@@ -132,6 +131,7 @@ def test_flat_adam_trains_exactly_like_torch_adam_with_clipping():
             else:
                 flat_adam.zero_grad()
                 loss.backward()
+                flat_adam.clip_grad_norm(0.5)
                 flat_adam.step()
     for (name, a), b in zip(reference.state_dict().items(), flat_agent.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)

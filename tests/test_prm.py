@@ -93,9 +93,10 @@ def one_line_error(result):
 
 @pytest.mark.parametrize("flags, message", [
     (["--teacher", "/nonexistent/teacher.pt"], "no teacher file at /nonexistent/teacher.pt"),
-    (["--alpha", "nan"], "--alpha and --physics-coef must be finite"),
-    (["--alpha", "inf"], "--alpha and --physics-coef must be finite"),
-    (["--score", "vibes"], "unknown --score 'vibes'"),
+    (["--alpha", "nan"], "--alpha must be a finite number, not nan"),
+    (["--alpha", "inf"], "--alpha must be a finite number, not inf"),
+    (["--physics-coef", "-inf"], "--physics-coef must be a finite number, not -inf"),
+    (["--score", "vibes"], "invalid choice 'vibes' for argument '--score'"),
 ])
 def test_bad_input_gives_its_message_and_writes_nothing(tmp_path, flags, message):
     result = run_script("ppo_prm.py", *flags, "--runs-dir", str(tmp_path / "runs"))

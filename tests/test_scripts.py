@@ -12,7 +12,7 @@ import ppo_baseline
 import train_teacher
 from common.evaluate import evaluate_policy, load_agent_actor
 from common.metrics import read_episodes
-from tests.helpers import ROOT, run_script, short_run
+from tests.helpers import ROOT, ppo_scripts, run_script, short_run
 
 
 def test_smoke_run_writes_tensorboard_events_and_finite_raw_returns(tmp_path):
@@ -56,7 +56,7 @@ def documented_fields(script_path):
     return docs
 
 
-@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_prm.py", "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
 def test_help_lists_every_flag_with_its_doc(script):
     result = run_script(script, "--help")
     assert result.returncode == 0, result.stderr
@@ -67,7 +67,7 @@ def test_help_lists_every_flag_with_its_doc(script):
         assert " ".join(doc.split()[:6]) in text, f"doc of --{field} missing from {script} --help"
 
 
-@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_prm.py", "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
 def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path):
     result = run_script(script, "--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs"))
     assert result.returncode != 0
@@ -91,6 +91,11 @@ def test_teacher_smoke_run_writes_a_loadable_teacher(tmp_path):
     assert meta["total_timesteps"] == 3000 and meta["evaluation"]["episodes"] == 2
     assert os.path.exists(tmp_path / "t.json") and np.isfinite(read_episodes(str(tmp_path / "teacher"))["return"]).all()
     assert "command" in meta and "code_version" in meta
+    # its cost counts every env step: training, both validations (1 episode each) and the test, which we can redo
+    _, test_lengths = evaluate_policy(lambda obs: q_network(obs).argmax(-1).item(), "LunarLander-v3", 2, train_teacher.EVAL_SEED_OFFSET)
+    cost = meta["cost"]
+    assert cost["train_env_steps"] == 3000 and cost["test_env_steps"] == test_lengths.sum() and cost["validation_env_steps"] >= 2
+    assert cost["env_steps"] == 3000 + cost["validation_env_steps"] + cost["test_env_steps"]
 
 
 @pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])

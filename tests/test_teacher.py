@@ -91,7 +91,9 @@ def test_shipped_teacher_fits_lunar_lander_and_its_greedy_actions_are_stable():
     env = gym.make("LunarLander-v3")
     q_network, meta = load_teacher(SHIPPED, "LunarLander-v3", env.observation_space.shape[0], int(env.action_space.n))
     assert meta["evaluation"]["episodes"] == 100
-    assert meta["evaluation"]["mean_return"] >= 200 and meta["evaluation"]["landing_rate"] >= 0.75
+    assert meta["evaluation"]["mean_return"] >= 200 and meta["evaluation"]["solved_rate"] >= 0.75
+    cost = meta["cost"]  # every env step it took: training, validation and its test
+    assert cost["env_steps"] == cost["train_env_steps"] + cost["validation_env_steps"] + cost["test_env_steps"] > 500_000
     assert os.path.getsize(SHIPPED) < 1_000_000
     actions = q_network(fixed_states()).argmax(-1).tolist()
     assert actions == SHIPPED_GREEDY_ACTIONS

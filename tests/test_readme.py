@@ -1,0 +1,93 @@
+"""Every command README shows works as written: each is run with flags appended that shrink it to seconds and send
+its outputs to a scratch folder (later flags win, so README's own values are overridden, not removed)."""
+
+import importlib.util
+import os
+import re
+import shlex
+
+import pytest
+
+from tests.helpers import ROOT, run_script
+
+TINY_PPO = ["--total-timesteps", "256", "--num-steps", "128", "--update-epochs", "1"]
+
+
+def readme_commands() -> list:
+    """Every `python ...` command in README: lines of its code blocks and inline code, split at && and # comments."""
+    text = open(os.path.join(ROOT, "README.md")).read()
+    pieces = []
+    for block in re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.S):
+        pieces += block.splitlines()
+    pieces += re.findall(r"`([^`\n]+)`", re.sub(r"```.*?```", "", text, flags=re.S))
+    commands = []
+    for piece in pieces:
+        for part in piece.split("#")[0].split("&&"):
+            part = part.strip()
+            if part.startswith("python "):
+                commands.append(part)
+    return sorted(set(commands))
+
+
+def shrunk(command: str, scratch: str):
+    """(argv for run_script, why it is skipped or None): README's command plus flags that make it small."""
+    argv = shlex.split(command)[1:]
+    script = " ".join(argv[:2]) if argv[0] == "-m" else argv[0]
+    runs, out = os.path.join(scratch, "runs"), os.path.join(scratch, "out")
+    if script == "-m pytest":
+        return None, "the test command itself"
+    if "--ray" in argv:
+        return None, "needs a Ray cluster (tests/test_reproduce.py starts one)"
+    if ("sb3" in command or "speed.py" in script) and importlib.util.find_spec("stable_baselines3") is None:
+        return None, "needs the bench extra (stable-baselines3)"
+    if script in ("ppo_baseline.py", "ppo_prm.py"):
+        extra = [*TINY_PPO, "--runs-dir", runs]
+    elif script == "train_teacher.py":
+        extra = ["--total-timesteps", "1500", "--learning-starts", "500", "--eval-interval", "1000", "--eval-episodes", "1",
+                 "--test-episodes", "2", "--runs-dir", runs, "--save-path", os.path.join(scratch, "teacher.pt")]
+    elif script == "reproduce.py":
+        extra = ["--seeds", "1", "--total-timesteps", "256", "--bootstrap-resamples", "100", "--runs-dir", runs, "--out-dir", out]
+    elif script == "benchmarks/speed.py":
+        extra = ["--total-timesteps", "1000", "--repeats", "1"]
+    elif script == "-m common.evaluate":
+        argv = [scratch_agent(scratch) if "<" in a else a for a in argv]
+        extra = ["--episodes", "1"]
+    else:
+        raise AssertionError(f"README shows `{command}`: teach tests/test_readme.py how to run {script} small")
+    return argv + extra, None
+
+
+def scratch_agent(scratch: str) -> str:
+    path = os.path.join(scratch, "agent-run", "agent.pt")
+    if not os.path.exists(path):
+        result = run_script("ppo_baseline.py", *TINY_PPO, "--save-model", "--runs-dir", scratch, "--run-name", "agent-run")
+        assert result.returncode == 0, result.stderr
+    return path
+
+
+def test_readme_shows_the_install_main_job_and_test_commands_first():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    first_block = re.search(r"```(?:bash|sh)?\n(.*?)```", text, re.S).group(1)
+    assert "pip install" in first_block and "python ppo_prm.py --alpha 1.0 --seed 42" in first_block and "python -m pytest" in first_block
+
+
+@pytest.fixture(scope="module")
+def readme_results(tmp_path_factory):
+    """{command: (CompletedProcess or None, why skipped)}: every command run, two at a time (one per core)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def run(item):
+        index, command = item
+        argv, skip = shrunk(command, str(tmp_path_factory.mktemp(f"command{index}")))
+        return command, (None if skip else run_script(*argv), skip)
+
+    with ThreadPoolExecutor(2) as pool:
+        return dict(pool.map(run, enumerate(readme_commands())))
+
+
+@pytest.mark.parametrize("command", readme_commands())
+def test_every_readme_command_runs_as_written(command, readme_results):
+    result, skip = readme_results[command]
+    if skip:
+        pytest.skip(skip)
+    assert result.returncode == 0, f"`{command}` failed:\n{result.stderr[-2000:]}"
