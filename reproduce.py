@@ -423,8 +423,9 @@ def plot_band(ax, x, curves: list, method: str):
     """Mean ± sample std over seeds of curves sampled at x."""
     stacked = np.stack(curves)
     mean, std = stacked.mean(0), (stacked.std(0, ddof=1) if len(stacked) > 1 else np.zeros(stacked.shape[1]))
-    ax.plot(x, mean, color=COLORS[method], label=METHODS[method].label)
-    ax.fill_between(x, mean - std, mean + std, color=COLORS[method], alpha=0.2)
+    color = COLORS.get(method)  # a method without a colour of its own gets matplotlib's next one
+    line, = ax.plot(x, mean, color=color, label=METHODS[method].label)
+    ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
 
 
 def plot_curves(methods: list, runs: list, args: Args, path: str):

@@ -107,15 +107,21 @@ def check_env_match(meta: dict, path: str, kind: str, env_id: str, obs_dim: int,
 
 
 def cpu_model() -> str:
-    """The CPU's model name: runs are bitwise reproducible on one CPU model, not across models."""
+    """The CPU's model name and the vector extensions that pick torch's and numpy's float kernels: runs are
+    bitwise reproducible on one such CPU, not across them (a VM may show only a generic model name)."""
+    model, flags = platform.processor() or platform.machine() or "unknown", set()
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                    model = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
     except OSError:
         pass
-    return platform.processor() or platform.machine() or "unknown"
+    extensions = [x for x in ("avx", "avx2", "fma", "avx512f", "avx512_vnni", "amx_tile") if x in flags]
+    return f"{model} [{' '.join(extensions)}]" if extensions else model
 
 
 def provenance() -> dict:

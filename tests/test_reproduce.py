@@ -242,3 +242,17 @@ def test_speed_headline_is_the_median_of_within_repeat_ratios():
     results = {"peer": [{"sps": 100}, {"sps": 200}, {"sps": 100}], "ours": [{"sps": 400}, {"sps": 500}, {"sps": 300}]}
     ratios = speed.within_repeat_ratios(results, "ours", "peer")
     assert ratios == [4.0, 2.5, 3.0]  # a ratio of medians would say 400 / 100 = 4.0
+
+
+def test_a_method_without_a_colour_of_its_own_still_plots(monkeypatch):
+    """The fork recipe registers a new method in METHODS only; the figure must not need an entry in COLORS."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setitem(reproduce.METHODS, "yours", reproduce.Method("PPO + yours", ("ppo_baseline.py",), False))
+    fig, ax = plt.subplots()
+    reproduce.plot_band(ax, np.arange(3), [np.zeros(3), np.ones(3)], "yours")
+    assert ax.get_legend_handles_labels()[1] == ["PPO + yours"]
+    plt.close(fig)
