@@ -21,7 +21,7 @@ import torch.nn as nn
 from common.checkpoint import provenance
 from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import SameStepEnvs
-from common.evaluate import save_agent
+from common.evaluate import StudentEvaluator, save_agent
 from common.metrics import EpisodeLog, new_run_dir, write_summary
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 
@@ -46,6 +46,10 @@ class Args:
     """save the actor to runs/{run_name}/agent.pt (evaluate with `python -m common.evaluate`)"""
     progress_interval: float = 5.0
     """seconds between two progress lines on stdout (0 = one per rollout)"""
+    eval_interval: int = 10_240
+    """env steps between two evaluations of the student alone (eval.csv, eval/return; not training samples); 0 = none"""
+    eval_episodes: int = 10
+    """episodes per evaluation (env seeds 3,000,000 + i, disjoint from training's)"""
 
     # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
     env_id: str = "LunarLander-v3"
@@ -205,7 +209,8 @@ def approx_kl(logratio: torch.Tensor) -> float:
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate", "adam_eps",
                                 "clip_coef", "max_grad_norm", "target_kl", "hidden_size"),
-                non_negative=("ent_coef", "vf_coef", "progress_interval"), unit_interval=("gamma", "gae_lambda"))
+                non_negative=("ent_coef", "vf_coef", "progress_interval", "eval_interval"), unit_interval=("gamma", "gae_lambda"))
+    check_flags(args, positive=("eval_episodes",))
     if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
         raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
     if args.capture_video:
@@ -238,6 +243,7 @@ def main(args: Args):
     # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: see FlatAdam for why
     optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps)
     policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
+    evaluator = StudentEvaluator(args.env_id, run_dir, writer, args.eval_interval, args.eval_episodes, args.seed)
     rng = np.random.default_rng(args.seed)  # draws the rollout's actions
 
     batch_size = args.num_envs * args.num_steps
@@ -321,11 +327,13 @@ def main(args: Args):
             writer.add_scalar("losses/clipfrac", clipfrac, global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
             writer.add_scalar("charts/SPS", sps, global_step)
+            evaluator.maybe_evaluate(policy, global_step, final=iteration == num_iterations)
             if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
                 last_print = time.time()
                 print(f"step {global_step:>8}/{num_iterations * batch_size} | SPS {sps:>5} | episodes {len(episode_log.returns):>5} "
                       f"| mean raw return (last 100) {episode_log.recent_mean():8.1f}", flush=True)
     finally:  # a stopped run keeps what it logged
+        evaluator.close()
         writer.close()
         episode_log.close()
         envs.close()
@@ -335,7 +343,7 @@ def main(args: Args):
                    dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
     write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
                                 final_100_mean_return=episode_log.recent_mean(), sps=sps,
-                                seconds=time.time() - start_time, **made_by))
+                                seconds=time.time() - start_time, **evaluator.summary(), **made_by))
     return run_dir
 
 

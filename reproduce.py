@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.checkpoint import provenance
+from common.evaluate import read_evaluations
 from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, warn
 from common.metrics import (SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability, steps_to_solve,
                             writable_dir)
@@ -44,6 +45,7 @@ class Method:
     uses_teacher: bool
     paper_solve: str = ""  # the paper's "episodes to solve" (Tables 1 and 2)
     paper_final: str = ""  # the paper's "final average reward" (Table 1)
+    teacher_acts: bool = False  # the teacher acts in some training episodes: their returns are not the student's
 
 
 METHODS = {
@@ -52,16 +54,22 @@ METHODS = {
     "physics": Method("Physics heuristics only", ("ppo_prm.py", "--score", "physics"), False, "~400"),
     "prm+physics": Method("PRM (regret + physics)", ("ppo_prm.py", "--score", "regret+physics"), True, "~350"),
     "pbrs": Method("PBRS, Phi(s) = max_a Q(s,a)", ("ppo_prm.py", "--score", "pbrs"), True),
+    "kickstart": Method("Kickstarting (distillation)", ("ppo_kickstart.py",), True),
+    "jsrl": Method("JSRL (teacher guides, curriculum)", ("ppo_jsrl.py",), True, teacher_acts=True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
-PAPER_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs")
-COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple", "sb3-ppo": "tab:gray"}
+PAPER_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl")
+COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
+          "kickstart": "tab:brown", "jsrl": "tab:pink", "sb3-ppo": "tab:gray"}
+# The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
+EVAL_FLAGS = ("--eval-interval", "10240", "--eval-episodes", "10")
+EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving average
 
 
 @dataclass
 class Args:
     methods: tuple[str, ...] = PAPER_METHODS
-    """methods to run: ppo, prm, physics, prm+physics, pbrs, sb3-ppo (the SB3 peer, needs the bench extra)"""
+    """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra)"""
     seeds: tuple[int, ...] = (42, 100, 250, 500, 1000)
     """seeds of every method (the paper's five)"""
     total_timesteps: int = 200_000
@@ -113,9 +121,9 @@ def plan_runs(args: Args) -> list:
             name = f"{method}__seed{seed}"
             command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps), "--threads", "1"]
             if spec.uses_teacher:
-                command += ["--alpha", repr(args.alpha), "--teacher", repo_relative(args.teacher)]
+                command += (["--alpha", repr(args.alpha)] if spec.command[0] == "ppo_prm.py" else []) + ["--teacher", repo_relative(args.teacher)]
             if spec.command[0] != "benchmarks/sb3_peers.py":
-                command += ["--progress-interval", "30"]
+                command += ["--progress-interval", "30", *EVAL_FLAGS]
             runs.append(Run(method, seed, name, command))
     return runs
 
@@ -331,12 +339,26 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
     student_steps = int(summary["global_step"])
     solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, args.threshold, args.window)
     return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
-                env_steps_to_solve=solve_step,
+                env_steps_to_solve=solve_step, **student_alone_metrics(folder, student_steps, args.threshold),
+                guided_share=episodes["guided_steps"].sum() / student_steps if "guided_steps" in episodes else 0.0,
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
                 student_env_steps=student_steps,
                 env_steps_with_teacher=student_steps + (teacher_steps if METHODS[run.method].uses_teacher else 0),
                 sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),
+                eval_env_steps=summary.get("eval_env_steps", 0),
                 code_version=summary.get("code_version", "unknown"), cpu=summary.get("cpu", "unknown"))
+
+
+def student_alone_metrics(folder: str, student_steps: int, threshold: float) -> dict:
+    """From eval.csv: the final return of the student alone (mean of the last EVAL_WINDOW evaluations' episodes) and
+    the env step of the first evaluation at which that moving mean reaches threshold (censored at the run's steps)."""
+    evaluations = read_evaluations(folder)
+    if not evaluations:
+        return dict(eval_final_return=float("nan"), eval_steps_to_solve=student_steps, eval_solved=False)
+    steps = sorted(evaluations)
+    pooled = [np.concatenate([evaluations[s] for s in steps[max(0, k - EVAL_WINDOW + 1): k + 1]]).mean() for k in range(len(steps))]
+    hits = [k for k in range(EVAL_WINDOW - 1, len(steps)) if pooled[k] >= threshold]
+    return dict(eval_final_return=float(pooled[-1]), eval_steps_to_solve=steps[hits[0]] if hits else student_steps, eval_solved=bool(hits))
 
 
 def iqm_with_ci(values: np.ndarray, resamples: int, seed: int = 0):
@@ -406,17 +428,17 @@ def fmt_mean_std(values, digits: int = 1) -> str:
     return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
 
 
-def fmt_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "") -> str:
+def fmt_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "", solved_key: str = "solved") -> str:
     """Mean ± sample std of a time to solve; with censored runs, '>' marks the mean as a lower bound."""
     values = np.array([r[key] for r in rows], float) / scale
-    solved = sum(r["solved"] for r in rows)
+    solved = sum(r[solved_key] for r in rows)
     prefix = "" if solved == len(rows) else ">"
     spread = f" ± {values.std(ddof=1):.0f}{unit}" if len(values) > 1 else ""
     return f"{prefix}{values.mean():.0f}{unit}{spread} ({solved}/{len(rows)} solved)"
 
 
-def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "") -> str:
-    return ", ".join(("" if r["solved"] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
+def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "", solved_key: str = "solved") -> str:
+    return ", ".join(("" if r[solved_key] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
 
 
 def plot_band(ax, x, curves: list, method: str):
@@ -460,6 +482,65 @@ def plot_curves(methods: list, runs: list, args: Args, path: str):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_student_alone(methods: list, runs: list, args: Args, path: str):
+    """Mean ± sample std over seeds of the student-only evaluation return, by env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    for method in methods:
+        curves = [read_evaluations(run.folder(args.runs_dir)) for run in runs if run.method == method]
+        curves = [c for c in curves if c]
+        if curves and len({tuple(c) for c in curves}) == 1:  # the same evaluation steps in every run
+            plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+    ax.axhline(args.threshold, color="teal", linestyle="--", label=f"solved ({args.threshold:g})")
+    ax.set_xlabel("environment steps (student's training)")
+    ax.set_ylabel(f"raw return of the student alone ({EVAL_FLAGS[3]} episodes an evaluation)")
+    ax.set_title(f"Student alone: mean ± sample std over {len(args.seeds)} seeds")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def student_alone_section(methods: list, by_method: dict, finished: list, args: Args) -> list:
+    """The ranking: every method on the returns of the student acting alone, best final return first."""
+    evaluated = [m for m in methods if np.isfinite([r["eval_final_return"] for r in by_method[m]]).all()]
+    if not evaluated:
+        return []
+    finals = {m: np.array([r["eval_final_return"] for r in by_method[m]]) for m in evaluated}
+    lines = ["", "## The student alone: the ranking", "",
+             f"Every PPO script evaluates the student acting alone: {EVAL_FLAGS[3]} episodes every {int(EVAL_FLAGS[1]):,} env steps "
+             "and at the end, env seeds 3,000,000 + i (disjoint from training's), sampling its policy as in training. These "
+             "returns compare like with like: a JSRL training episode is partly the teacher's. Final return: the mean of the "
+             f"last {EVAL_WINDOW} evaluations ({EVAL_WINDOW * int(EVAL_FLAGS[3])} episodes). Env steps to solve: the first "
+             f"evaluation at which the mean of the last {EVAL_WINDOW} evaluations reaches {args.threshold:g}, censored (`>`) at "
+             "the run's steps. Evaluation steps are not training samples; the last column counts them.", "",
+             "| rank | method | final return, student alone | env steps to solve, student alone | IQM [95% CI] "
+             "| P(> PPO) [95% CI], exact p | P(> PRM) [95% CI], exact p | per seed | evaluation env steps a run |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def versus(m, other):
+        if other not in finals or m == other:
+            return "–"
+        poi, (low, high) = probability_of_improvement(finals[m], finals[other], args.bootstrap_resamples)
+        return f"{poi:.2f} {fmt_ci(low, high)}, p = {mann_whitney_exact_p(finals[m], finals[other]):.3f}"
+
+    for rank, m in enumerate(sorted(evaluated, key=lambda m: -finals[m].mean()), 1):
+        rs = by_method[m]
+        iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
+        lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
+                     f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                     f"| {versus(m, 'ppo')} | {versus(m, 'prm')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                     f"| {np.mean([r['eval_env_steps'] for r in rs]):,.0f} |")
+    plot_student_alone(evaluated, finished, args, os.path.join(args.out_dir, "student_alone.png"))
+    lines += ["", "![student alone](student_alone.png)"]
+    return lines
 
 
 def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
@@ -517,10 +598,13 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
         "| method | env steps to solve | episodes to solve | paper | final avg raw return | paper | stability |",
         "|---|---|---|---|---|---|---|",
     ]
+    if any(METHODS[m].teacher_acts for m in methods):
+        lines[-2:-2] = ["† the teacher acts in some of this method's training episodes, so their returns are not the student's "
+                        "and are no score: rank it by the student-alone table below.", ""]
     for m in methods:
         rs = by_method[m]
         spec = METHODS[m]
-        lines.append(f"| {spec.label} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} | {fmt_solve(rs)} | {spec.paper_solve or '–'} "
+        lines.append(f"| {spec.label}{' †' if spec.teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} | {fmt_solve(rs)} | {spec.paper_solve or '–'} "
                      f"| {fmt_mean_std([r['final_100_return'] for r in rs])} | {spec.paper_final or '–'} "
                      f"| {fmt_mean_std([r['stability'] for r in rs])} |")
     lines += ["", "Per seed (" + ", ".join(map(str, args.seeds)) + "):", "", "| method | env steps to solve | episodes to solve |", "|---|---|---|"]
@@ -543,14 +627,17 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
             poi, (plo, phi) = probability_of_improvement(finals, baseline, args.bootstrap_resamples)
             poi_text, p_text = f"{poi:.2f} {fmt_ci(plo, phi)}", f"{mann_whitney_exact_p(finals, baseline):.3f}"
         lines.append(f"| {METHODS[m].label} | {iqm:.1f} {fmt_ci(lo, hi, 1)} | {poi_text} | {p_text} | {', '.join(f'{x:.1f}' for x in finals)} |")
+    lines += student_alone_section(methods, by_method, finished, args)
     lines += ["", "## Sample cost", ""]
     if teacher_cost_note:
         lines += [f"A teacher-using method's cost counts {teacher_cost_note}.", ""]
-    lines += ["| method | student env steps a run | including the teacher's | SPS (mean) |", "|---|---|---|---|"]
+    lines += ["| method | student env steps a run | including the teacher's | of the student's steps, acted by the teacher | SPS (mean) |",
+              "|---|---|---|---|---|"]
     for m in methods:
         rs = by_method[m]
         sps = [r["sps"] for r in rs if r["sps"]]
-        lines.append(f"| {METHODS[m].label} | {rs[0]['student_env_steps']:,} | {rs[0]['env_steps_with_teacher']:,} | {np.mean(sps):.0f} |")
+        lines.append(f"| {METHODS[m].label} | {rs[0]['student_env_steps']:,} | {rs[0]['env_steps_with_teacher']:,} "
+                     f"| {np.mean([r['guided_share'] for r in rs]):.1%} | {np.mean(sps):.0f} |")
     curve_methods = [m for m in ("ppo", "prm") if m in methods]
     if curve_methods:
         plot_curves(curve_methods, finished, args, os.path.join(args.out_dir, "learning_curves.png"))

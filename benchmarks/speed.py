@@ -20,13 +20,19 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from common.cli import RunError, check_flags, parse_args, run_command  # noqa: E402
+NO_EVAL = ["--eval-interval", "0"]  # training speed alone: SB3's runs evaluate nothing either
 SUITES = {
     # name: [(label, command)]; the first entry is the peer every ratio is against
     "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo"]),
-            ("ppo_baseline.py", ["ppo_baseline.py"]),
+            ("ppo_baseline.py", ["ppo_baseline.py", *NO_EVAL]),
             # alpha 0: the baseline's very trajectory with all of PRM's computation, so the SPS gap is PRM's cost alone
-            ("ppo_prm.py (regret, alpha 0)", ["ppo_prm.py", "--score", "regret", "--alpha", "0"]),
-            ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret"])],
+            ("ppo_prm.py (regret, alpha 0)", ["ppo_prm.py", "--score", "regret", "--alpha", "0", *NO_EVAL]),
+            ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret", *NO_EVAL])],
+    # every way of using the teacher, against the baseline they all fork
+    "methods": [("ppo_baseline.py", ["ppo_baseline.py", *NO_EVAL]),
+                ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret", *NO_EVAL]),
+                ("ppo_kickstart.py", ["ppo_kickstart.py", *NO_EVAL]),
+                ("ppo_jsrl.py", ["ppo_jsrl.py", *NO_EVAL])],
     "dqn": [("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
             ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"])],
 }
@@ -34,8 +40,9 @@ SUITES = {
 
 @dataclass
 class Args:
-    suite: Literal["ppo", "dqn"] = "ppo"
-    """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm) or dqn (SB3 DQN, train_teacher)"""
+    suite: Literal["ppo", "methods", "dqn"] = "ppo"
+    """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl) or dqn
+    (SB3 DQN, train_teacher)"""
     total_timesteps: int = 200_000
     """environment steps of every run"""
     seed: int = 42

@@ -3,6 +3,8 @@
     python -m common.evaluate runs/<run_name>/agent.pt --episodes 10
 """
 
+import csv
+import os
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -16,6 +18,9 @@ from common.networks import mlp
 
 # Far from the seeds training uses (42 ... 1000), so evaluation episodes are not training episodes.
 EVAL_SEED_OFFSET = 1_000_000
+# The periodic evaluation during training: the same episodes at every evaluation, disjoint from training and tests.
+PERIODIC_EVAL_SEED_OFFSET = 3_000_000
+EVAL_FILE = "eval.csv"
 
 
 def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int = EVAL_SEED_OFFSET):
@@ -40,6 +45,69 @@ def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int =
         lengths.append(length)
     env.close()
     return np.array(returns), np.array(lengths)
+
+
+class StudentEvaluator:
+    """The student alone, evaluated every `interval` env steps of training: `episodes` episodes (env seeds
+    PERIODIC_EVAL_SEED_OFFSET + i, the same ones each time), acting as it trains, by sampling its policy.
+
+    It has an env and a random generator of its own, so training never sees it: a run with evaluation gives
+    the same training episodes as one without. Its env steps are not training samples but are counted
+    (env_steps). Each evaluation is one row of eval.csv per episode and eval/return (their mean) in TensorBoard.
+    """
+
+    def __init__(self, env_id: str, run_dir: str, writer, interval: int, episodes: int, seed: int):
+        self.env_id, self.writer, self.interval, self.episodes = env_id, writer, interval, episodes
+        self.rng = np.random.default_rng([seed, PERIODIC_EVAL_SEED_OFFSET])
+        self.next_step, self.env_steps, self.means = interval, 0, []
+        self.file = open(os.path.join(run_dir, EVAL_FILE), "x", newline="") if interval > 0 else None
+        if self.file:
+            self.csv = csv.writer(self.file)
+            self.csv.writerow(["global_step", "episode", "return", "length"])
+            self.env = gym.make(env_id)
+
+    def maybe_evaluate(self, policy, global_step: int, final: bool = False):
+        """Evaluate policy (obs batch -> logits, numpy) if an evaluation is due at global_step; always at the end."""
+        if self.file is None or not (global_step >= self.next_step or final):
+            return
+        while self.next_step <= global_step:
+            self.next_step += self.interval
+        returns = []
+        for i in range(self.episodes):
+            raise_if_stopped()
+            obs, _ = self.env.reset(seed=PERIODIC_EVAL_SEED_OFFSET + i)
+            done, total, length = False, 0.0, 0
+            while not done:
+                logits = policy(obs[None].astype(np.float32))[0]
+                action = int((logits + self.rng.gumbel(size=logits.shape)).argmax())  # a sample of softmax(logits)
+                obs, reward, terminated, truncated, _ = self.env.step(action)
+                total, length, done = total + float(reward), length + 1, terminated or truncated
+            self.env_steps += length
+            returns.append(total)
+            self.csv.writerow([global_step, i + 1, f"{total:.4f}", length])
+        self.file.flush()
+        self.means.append(float(np.mean(returns)))
+        self.writer.add_scalar("eval/return", self.means[-1], global_step)
+        self.writer.add_scalar("eval/env_steps", self.env_steps, global_step)
+
+    def summary(self) -> dict:
+        return dict(eval_env_steps=self.env_steps, final_eval_return=self.means[-1] if self.means else None)
+
+    def close(self):
+        if self.file:
+            self.file.close()
+            self.env.close()
+
+
+def read_evaluations(run_dir: str) -> dict:
+    """{global_step: array of the episode returns of that evaluation} from a run's eval.csv ({} if it has none)."""
+    path = os.path.join(run_dir, EVAL_FILE)
+    if not os.path.exists(path):
+        return {}
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    steps = sorted({int(r["global_step"]) for r in rows})
+    return {step: np.array([float(r["return"]) for r in rows if int(r["global_step"]) == step]) for step in steps}
 
 
 def greedy(q_or_logits: torch.nn.Module):

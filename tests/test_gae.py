@@ -87,7 +87,7 @@ def test_no_reset_transition_enters_the_batch(script):
     for k in range(1, len(t)):
         assert t[k] == (0 if dones[k - 1] else t[k - 1] + 1)
     # episodes alternate: truncated at 5 steps (even), terminated at 3 (odd); none counted twice
-    assert [(int(length), ret) for _, _, ret, length in rollout["episodes"]] == [(5, 5.0), (3, 3.0), (5, 5.0)]
+    assert [(int(episode[3]), episode[2]) for episode in rollout["episodes"]] == [(5, 5.0), (3, 3.0), (5, 5.0)]
     assert rollout["truncated"][:, 0].sum() == 2 and rollout["terminated"][:, 0].sum() == 1
 
 

@@ -40,7 +40,7 @@ def shrunk(command: str, scratch: str):
         return None, "needs a Ray cluster (tests/test_reproduce.py starts one)"
     if ("sb3" in command or "speed.py" in script) and importlib.util.find_spec("stable_baselines3") is None:
         return None, "needs the bench extra (stable-baselines3)"
-    if script in ("ppo_baseline.py", "ppo_prm.py"):
+    if script.startswith("ppo_") and script.endswith(".py"):  # every PPO method file takes the same flags
         extra = [*TINY_PPO, "--runs-dir", runs]
     elif script == "train_teacher.py":
         extra = ["--total-timesteps", "1500", "--learning-starts", "500", "--eval-interval", "1000", "--eval-episodes", "1",

@@ -1,0 +1,439 @@
+"""PPO + jump-start RL (Uchendu et al. 2022, arXiv:2204.02372), the curriculum variant: ppo_baseline.py plus a guide.
+
+The teacher's greedy policy (the same frozen DQN PRM reads) acts the first h steps of every episode, the student
+the rest. h starts at --guide-steps and steps down in --curriculum-stages equal stages to 0, each time the moving
+average of the episodes' returns stops improving (no gain above --jsrl-tolerance for --jsrl-patience rollouts).
+Every guided step is an env step of the budget.
+
+PPO is on-policy, so the guide's actions are left out of the update: guided steps enter neither the ratio nor the
+value loss. Nothing else needs correcting, because the guide acts only at the start of an episode: every step after
+a student step is the student's too, so the advantages and returns of the student's steps are on-policy estimates.
+(The value of the first student state is learnt; the guided states before it are simply not in the batch.)
+Episodes partly acted by the guide are logged apart (charts/guided_return); charts/episodic_return holds the
+student's own episodes only, and the student-only evaluation (eval.csv) is the score. --guide-steps 0 is
+ppo_baseline.py's run exactly.
+
+The PPO settings are the baseline's: the paper's PPO_CONFIG = Stable-Baselines3's PPO defaults, and SB3's defaults
+too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, no LR
+annealing, no value clipping); each is a flag.
+
+    python ppo_jsrl.py --seed 42
+    tensorboard --logdir runs
+"""
+
+import os
+import random
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from common.checkpoint import provenance
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command
+from common.env import SameStepEnvs
+from common.evaluate import StudentEvaluator, save_agent
+from common.metrics import EpisodeLog, new_run_dir, write_summary
+from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
+from common.teacher import DEFAULT_TEACHER, load_teacher
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 42
+    """seed of the run (python, numpy, torch and the env)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` and deterministic algorithms"""
+    threads: int = 1
+    """torch threads of this process; run seeds as parallel processes instead"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json, the saved agent"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    capture_video: bool = False
+    """record videos of the agent (needs `pip install -e .[video]`) to runs/{run_name}/videos"""
+    save_model: bool = False
+    """save the actor to runs/{run_name}/agent.pt (evaluate with `python -m common.evaluate`)"""
+    progress_interval: float = 5.0
+    """seconds between two progress lines on stdout (0 = one per rollout)"""
+    eval_interval: int = 10_240
+    """env steps between two evaluations of the student alone (eval.csv, eval/return; not training samples); 0 = none"""
+    eval_episodes: int = 10
+    """episodes per evaluation (env seeds 3,000,000 + i, disjoint from training's)"""
+
+    # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
+    env_id: str = "LunarLander-v3"
+    """the id of the Gymnasium environment (discrete actions)"""
+    total_timesteps: int = 200_000
+    """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
+    learning_rate: float = 3e-4
+    """learning rate of the Adam optimizer"""
+    adam_eps: float = 1e-5
+    """epsilon of Adam (SB3's PPO uses 1e-5)"""
+    num_envs: int = 1
+    """number of parallel environments"""
+    num_steps: int = 2048
+    """steps per environment per rollout (SB3's n_steps)"""
+    anneal_lr: bool = False
+    """linearly anneal the learning rate to 0 (CleanRL's default; off in SB3)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """lambda of generalized advantage estimation"""
+    minibatch_size: int = 64
+    """transitions per minibatch (SB3's batch_size)"""
+    update_epochs: int = 10
+    """passes over the rollout per update"""
+    norm_adv: bool = True
+    """normalise advantages within each minibatch"""
+    clip_coef: float = 0.2
+    """surrogate clipping coefficient"""
+    clip_vloss: bool = False
+    """clip the value loss around the old values, with clip_coef (CleanRL's default; off in SB3)"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient (the value loss is the plain MSE, as in SB3)"""
+    max_grad_norm: float = 0.5
+    """maximum global norm of the gradient"""
+    target_kl: float | None = None
+    """stop the update's epochs early once the approximate KL exceeds this (None = never)"""
+    hidden_size: int = 64
+    """width of the two hidden layers of the actor and of the critic"""
+
+    # Jump-start RL
+    teacher: str = DEFAULT_TEACHER
+    """teacher file (made by train_teacher.py); its greedy policy is the guide"""
+    guide_steps: int | None = None
+    """the guide's horizon h at the start; default the teacher's mean test episode length; 0 = ppo_baseline.py exactly"""
+    curriculum_stages: int = 10
+    """h steps down from --guide-steps to 0 in this many equal stages"""
+    jsrl_window: int = 20
+    """episodes of the moving-average return that decides when a stage is done"""
+    jsrl_tolerance: float = 5.0
+    """a moving average not above the stage's best by this much (raw return) does not count as improving"""
+    jsrl_patience: int = 3
+    """rollouts without improvement before h steps down"""
+
+
+class Batch(NamedTuple):
+    """A flattened rollout, or one minibatch of it: what the PPO loss reads, by name."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor  # of the actions, under the policy that collected the rollout
+    advantages: torch.Tensor
+    returns: torch.Tensor  # the critic's targets
+    values: torch.Tensor  # the critic's values when the rollout was collected
+
+
+class Agent(nn.Module):
+    """Separate actor and critic MLPs with orthogonal init (gains sqrt(2), 0.01 for logits, 1 for value)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden_size: int = 64):
+        super().__init__()
+        self.hidden_sizes = [hidden_size, hidden_size]
+        self.actor = mlp(obs_dim, self.hidden_sizes, n_actions, out_gain=0.01)
+        self.critic = mlp(obs_dim, self.hidden_sizes, 1, out_gain=1.0)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def log_prob_and_entropy(self, obs: torch.Tensor, actions: torch.Tensor):
+        log_probs = self.actor(obs).log_softmax(-1)
+        entropy = -(log_probs.exp() * log_probs).sum(-1)
+        return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
+
+
+def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps: int, guide=None, guide_steps: int = 0,
+                    guided_count=None):
+    """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy); the first
+    guide_steps steps of each episode take guide's greedy action instead (guided, marked in rollout["guided"]).
+    guided_count holds each env's guided steps of its unfinished episode (updated in place); an episode that
+    ends reports them as its fifth field.
+
+    Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
+    truncated and final_obs (the true next observation where an episode ended, for bootstrapping), and
+    episodes: (step, env index, raw return, length) of each episode that ended, in order.
+    """
+    num_envs, obs_dim = next_obs.shape
+    obs = np.zeros((num_steps, num_envs, obs_dim), np.float32)
+    final_obs = np.zeros_like(obs)
+    actions = np.zeros((num_steps, num_envs), np.int64)
+    rewards = np.zeros((num_steps, num_envs), np.float32)
+    terminated = np.zeros((num_steps, num_envs), bool)
+    truncated = np.zeros((num_steps, num_envs), bool)
+    guided = np.zeros((num_steps, num_envs), bool)
+    guided_count = np.zeros(num_envs, np.int64) if guided_count is None else guided_count
+    episodes = []
+    gumbel_noise = rng.gumbel(size=(num_steps, num_envs, envs.single_action_space.n))  # one draw per rollout
+    for step in range(num_steps):
+        obs[step] = next_obs
+        actions[step] = sample_categorical(policy(next_obs), gumbel_noise[step])
+        if guide_steps:
+            guided[step] = envs.lengths < guide_steps  # the episode's first guide_steps steps are the guide's
+            if guided[step].any():
+                actions[step] = np.where(guided[step], guide(next_obs).argmax(-1), actions[step])
+                guided_count += guided[step]
+        next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
+        if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
+            final_obs[step] = ended_obs
+            episodes += [(step, *episode, int(guided_count[episode[0]])) for episode in ended]
+            for i, _, _ in ended:
+                guided_count[i] = 0
+    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
+                   final_obs=final_obs, episodes=episodes, guided=guided)
+    return rollout, next_obs
+
+
+def next_state_values(agent: Agent, rollout: dict, next_obs: np.ndarray):
+    """(V(s_t), V(s_{t+1})) for the whole rollout in batched critic calls (two, three with truncations).
+
+    V(s_{t+1}) is 0 where the episode terminated, and the value of the final observation where it was
+    truncated (the time limit is not part of the task, so the return goes on past it).
+    """
+    num_steps, num_envs, obs_dim = rollout["obs"].shape
+    with torch.no_grad():
+        values = agent.get_value(torch.from_numpy(rollout["obs"])).numpy()
+        next_values = np.concatenate([values[1:], agent.get_value(torch.from_numpy(next_obs))[None].numpy()])
+        cut = rollout["truncated"] & ~rollout["terminated"]
+        if cut.any():
+            next_values[cut] = agent.get_value(torch.from_numpy(rollout["final_obs"][cut])).numpy()
+    next_values[rollout["terminated"]] = 0.0
+    return values, next_values
+
+
+def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: float):
+    """Generalized advantage estimation; arrays of shape (num_steps, num_envs).
+
+    next_values[t] is the value of the true next state (0 after termination); dones[t] (terminated or
+    truncated) stops the recursion, because step t+1 then belongs to the next episode.
+    """
+    deltas = rewards + gamma * next_values - values
+    carry = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(deltas)
+    last = np.zeros(deltas.shape[1], deltas.dtype)
+    for t in reversed(range(len(deltas))):
+        last = deltas[t] + carry[t] * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> torch.Tensor:
+    """Advantages standardised (mean 0, std 1) within each minibatch of minibatch_size consecutive ones.
+
+    What SB3 and CleanRL do to each minibatch inside the update loop, done for a whole epoch's
+    minibatches in one batched operation (five operations a minibatch are a tenth of its cost here).
+    A minibatch of a single advantage is left as it is, as in SB3.
+    """
+    def standardize(rows):  # one minibatch a row
+        return (rows - rows.mean(1, keepdim=True)) / (rows.std(1, keepdim=True) + 1e-8)
+
+    full = len(advantages) - len(advantages) % minibatch_size
+    head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
+    if minibatch_size > 1:
+        head = standardize(head)
+    if len(tail) > 1:
+        tail = standardize(tail[None])[0]
+    return torch.cat([head.reshape(-1), tail])
+
+
+class JumpStartCurriculum:
+    """The guide's horizon h through the stages first, ..., 0 (equal steps). A stage ends once the moving average of
+    its last `window` episode returns has not beaten the stage's best by more than `tolerance` for `patience` rollouts."""
+
+    def __init__(self, first: int, stages: int, window: int, tolerance: float, patience: int):
+        self.levels = [round(first * (1 - k / stages)) for k in range(stages + 1)]
+        self.window, self.tolerance, self.patience = window, tolerance, patience
+        self.stage, self.returns, self.best, self.stale = 0, [], -np.inf, 0
+
+    @property
+    def guide_steps(self) -> int:
+        return self.levels[self.stage]
+
+    def update(self, episode_returns: list):
+        """After a rollout, with the returns of the episodes it ended: step h down if the stage is done."""
+        if self.guide_steps == 0:
+            return
+        self.returns += episode_returns
+        if len(self.returns) < self.window:
+            return
+        average = float(np.mean(self.returns[-self.window:]))
+        if average > self.best + self.tolerance:
+            self.best, self.stale = average, 0
+        else:
+            self.stale += 1
+        if self.stale >= self.patience:
+            self.stage, self.returns, self.best, self.stale = self.stage + 1, [], -np.inf, 0
+
+
+def approx_kl(logratio: torch.Tensor) -> float:
+    """Unbiased low-variance estimate of KL(old || new) from log(new/old) of sampled actions (Schulman, 2020)."""
+    return ((logratio.exp() - 1) - logratio).mean().item()
+
+
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate", "adam_eps",
+                                "clip_coef", "max_grad_norm", "target_kl", "hidden_size"),
+                non_negative=("ent_coef", "vf_coef", "progress_interval", "eval_interval"), unit_interval=("gamma", "gae_lambda"))
+    check_flags(args, positive=("eval_episodes", "curriculum_stages", "jsrl_window", "jsrl_patience"),
+                non_negative=("guide_steps", "jsrl_tolerance"))
+    if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
+        raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
+    if args.capture_video:
+        try:
+            import moviepy  # noqa: F401
+        except ImportError:
+            raise UserError("--capture-video needs moviepy: pip install -e .[video]")
+
+
+def main(args: Args):
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this run
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    envs = SameStepEnvs(args.env_id, args.num_envs)
+    obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
+    teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
+    guide_steps = args.guide_steps
+    if guide_steps is None:  # the teacher's mean episode length in its test
+        if "cost" not in teacher_meta:
+            raise UserError(f"{args.teacher} does not record its test episodes' length: give --guide-steps")
+        guide_steps = round(teacher_meta["cost"]["test_env_steps"] / teacher_meta["evaluation"]["episodes"])
+    curriculum = JumpStartCurriculum(guide_steps, args.curriculum_stages, args.jsrl_window, args.jsrl_tolerance, args.jsrl_patience)
+
+    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    if args.capture_video:
+        envs.record_video(os.path.join(run_dir, "videos"))
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    episode_log = EpisodeLog(run_dir, extra_columns=["guided_steps"])
+
+    agent = Agent(obs_dim, n_actions, args.hidden_size)
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: see FlatAdam for why
+    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps)
+    policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
+    guide, guided_count = NumpyMLP(teacher.net), np.zeros(args.num_envs, np.int64)
+    own_returns = []  # returns of the episodes the student acted alone: the only training returns shown as its
+    evaluator = StudentEvaluator(args.env_id, run_dir, writer, args.eval_interval, args.eval_episodes, args.seed)
+    rng = np.random.default_rng(args.seed)  # draws the rollout's actions
+
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    global_step, start_time, last_print = 0, time.time(), 0.0
+    next_obs = envs.reset(seed=args.seed)
+
+    try:
+        for iteration in range(1, num_iterations + 1):
+            raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
+            if args.anneal_lr:
+                optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+
+            rollout, next_obs = collect_rollout(envs, policy, rng, next_obs, args.num_steps, guide, curriculum.guide_steps, guided_count)
+            writer.add_scalar("jsrl/guide_steps", curriculum.guide_steps, global_step)
+            writer.add_scalar("jsrl/guide_share", rollout["guided"].mean(), global_step)
+            values, next_values = next_state_values(agent, rollout, next_obs)
+            rewards = rollout["rewards"]
+            check_finite("reward from the env", rewards, global_step)
+            dones = rollout["terminated"] | rollout["truncated"]
+            advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
+            for step, _, raw_return, length, guided_steps in rollout["episodes"]:
+                episode_step = global_step + (step + 1) * args.num_envs
+                episode_log.add(episode_step, raw_return, length, guided_steps)
+                # an episode the guide began is not the student's: logged apart, never as its return
+                writer.add_scalar("charts/guided_return" if guided_steps else "charts/episodic_return", raw_return, episode_step)
+                own_returns += [] if guided_steps else [raw_return]
+                writer.add_scalar("charts/episodic_length", length, episode_step)
+            curriculum.update([episode[2] for episode in rollout["episodes"]])
+            global_step += batch_size
+
+            # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
+            b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
+            b_actions = torch.from_numpy(rollout["actions"].reshape(-1))
+            with torch.no_grad():
+                b_logprobs, _ = agent.log_prob_and_entropy(b_obs, b_actions)
+            batch = Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
+                          returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)))
+            student = torch.from_numpy(~rollout["guided"].reshape(-1))
+            if not student.all():  # the guide's steps are not the student's policy: out of the update (see the docstring)
+                batch = Batch(*(field[student] for field in batch))
+
+            loss_terms, logratios = [], []
+            for epoch in range(args.update_epochs):
+                epoch_start = len(logratios)
+                perm = torch.randperm(len(batch.obs))  # shuffle once per epoch; minibatches are then slices
+                shuffled = Batch(*(field[perm] for field in batch))
+                if args.norm_adv:
+                    shuffled = shuffled._replace(advantages=normalize_per_minibatch(shuffled.advantages, args.minibatch_size))
+                for mb in map(Batch._make, zip(*(field.split(args.minibatch_size) for field in shuffled))):
+                    newlogprob, entropy = agent.log_prob_and_entropy(mb.obs, mb.actions)
+                    newvalue = agent.get_value(mb.obs)
+                    logratio = newlogprob - mb.logprobs
+                    ratio = logratio.exp()
+
+                    pg_loss = torch.max(-mb.advantages * ratio, -mb.advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    if args.clip_vloss:
+                        v_clipped = mb.values + (newvalue - mb.values).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - mb.returns) ** 2, (v_clipped - mb.returns) ** 2).mean()
+                    else:
+                        v_loss = ((newvalue - mb.returns) ** 2).mean()
+                    terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy.mean())  # logged as losses/{name}
+                    loss = terms["policy_loss"] - args.ent_coef * terms["entropy"] + args.vf_coef * terms["value_loss"]
+
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.clip_grad_norm(args.max_grad_norm)  # the gradient's global norm, as nn.utils.clip_grad_norm_
+                    optimizer.step()
+                    loss_terms.append(torch.stack(list(terms.values())).detach())
+                    logratios.append(logratio.detach())
+
+                # KL and clip fraction from the saved log-ratios, not per minibatch: a tenth of its cost
+                if args.target_kl is not None and approx_kl(torch.cat(logratios[epoch_start:])) > args.target_kl:
+                    break
+
+            # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
+            mean_terms = dict(zip(terms, torch.stack(loss_terms).mean(0).tolist()))
+            check_finite("loss", torch.tensor(list(mean_terms.values())), global_step, "is the learning rate too large?")
+            check_finite("weight", optimizer.flat, global_step, "is the learning rate too large?")
+            logratio = torch.cat(logratios)
+            clipfrac = ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item()
+            var_returns = np.var(returns)
+            explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
+            sps = int(global_step / (time.time() - start_time))
+            writer.add_scalar("charts/learning_rate", optimizer.lr, global_step)
+            for name, value in mean_terms.items():
+                writer.add_scalar(f"losses/{name}", value, global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl(logratio), global_step)
+            writer.add_scalar("losses/clipfrac", clipfrac, global_step)
+            writer.add_scalar("losses/explained_variance", explained_var, global_step)
+            writer.add_scalar("charts/SPS", sps, global_step)
+            evaluator.maybe_evaluate(policy, global_step, final=iteration == num_iterations)
+            if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
+                last_print = time.time()
+                print(f"step {global_step:>8}/{num_iterations * batch_size} | SPS {sps:>5} | episodes {len(episode_log.returns):>5} "
+                      f"| mean raw return of its own episodes (last 100) {np.mean(own_returns[-100:] or [np.nan]):8.1f}", flush=True)
+    finally:  # a stopped run keeps what it logged
+        evaluator.close()
+        writer.close()
+        episode_log.close()
+        envs.close()
+
+    if args.save_model:
+        save_agent(os.path.join(run_dir, "agent.pt"), agent.actor,
+                   dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
+    write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
+                                final_100_mean_return=float(np.mean(own_returns[-100:] or [np.nan])), sps=sps,
+                                seconds=time.time() - start_time, **evaluator.summary(), **made_by))
+    return run_dir
+
+
+if __name__ == "__main__":
+    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")

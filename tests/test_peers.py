@@ -1,0 +1,163 @@
+"""The teacher-guided peers of PRM: kickstarting and JSRL, checked by hand, and the student-only evaluation."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import ppo_baseline
+import ppo_jsrl
+import ppo_kickstart
+from common.env import SameStepEnvs
+from common.evaluate import read_evaluations
+from common.metrics import read_episodes
+from tests.helpers import CounterEnv, run_script, script_modules, short_run, tiny_teacher  # noqa: F401  (registers Counter-v0)
+
+# ------------------------------------------------------------------ kickstarting
+
+
+def test_distillation_loss_on_two_states_by_hand():
+    # state 1: teacher (0.5, 0.5), student (0.25, 0.75): H = -(0.5 log 0.25 + 0.5 log 0.75)
+    # state 2: teacher one-hot on action 0, student (0.9, 0.1): H = -log 0.9
+    teacher = torch.tensor([[0.5, 0.5], [1.0, 0.0]])
+    student_log_probs = torch.log(torch.tensor([[0.25, 0.75], [0.9, 0.1]]))
+    expected = (-(0.5 * math.log(0.25) + 0.5 * math.log(0.75)) - math.log(0.9)) / 2
+    assert ppo_kickstart.distillation_loss(teacher, student_log_probs).item() == pytest.approx(expected, rel=1e-6)
+    # its minimum over the student is at the teacher's policy, where it is the teacher's entropy
+    at_teacher = ppo_kickstart.distillation_loss(teacher[:1], torch.log(teacher[:1]))
+    assert at_teacher.item() == pytest.approx(math.log(2), rel=1e-6)
+
+
+def test_teacher_policy_is_boltzmann_and_one_hot_at_temperature_zero():
+    q = torch.tensor([[1.0, 1.1, 0.9]])
+    probs = ppo_kickstart.teacher_policy(q, 0.1)
+    expected = np.exp(np.array([1.0, 1.1, 0.9]) / 0.1)
+    np.testing.assert_allclose(probs.numpy()[0], expected / expected.sum(), rtol=1e-5)
+    assert ppo_kickstart.teacher_policy(q, 0.0).tolist() == [[0.0, 1.0, 0.0]]
+
+
+def test_kick_coefficient_decays_linearly_to_zero():
+    assert ppo_kickstart.kick_coefficient(2.0, 0.5, 0.0) == 2.0
+    assert ppo_kickstart.kick_coefficient(2.0, 0.5, 0.25) == pytest.approx(1.0)
+    assert ppo_kickstart.kick_coefficient(2.0, 0.5, 0.5) == 0.0 and ppo_kickstart.kick_coefficient(2.0, 0.5, 0.9) == 0.0
+    assert ppo_kickstart.kick_coefficient(2.0, 0.0, 0.0) == 0.0  # no decay window: no kickstarting
+
+
+def test_kickstarting_moves_the_student_towards_the_teacher(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    agreement = {}
+    for coef in (0.0, 5.0):  # the same seed with and without the distillation loss
+        run = short_run(ppo_kickstart.Args, tmp_path, f"kick{coef}", teacher=str(teacher), kick_coef=coef, kick_decay_fraction=1.0,
+                        teacher_temperature=0.0, total_timesteps=2048, num_steps=512, update_epochs=10, eval_interval=0)
+        scalars = EventAccumulator(ppo_kickstart.main(run)).Reload()
+        agreement[coef] = [e.value for e in scalars.Scalars("kick/teacher_agreement")]
+    assert agreement[5.0][0] == agreement[0.0][0]  # the first rollout is collected before any update
+    assert agreement[5.0][-1] > agreement[0.0][-1] + 0.2  # then the student comes to act as its teacher
+    assert [round(e.value, 6) for e in scalars.Scalars("kick/coef")] == [5.0, 3.75, 2.5, 1.25]
+    assert len(scalars.Scalars("kick/distill_loss")) == 4
+
+
+# ------------------------------------------------------------------ JSRL
+
+
+class GuideAlwaysOne:
+    """A guide whose greedy action is always 1 (logits in numpy, as NumpyMLP gives)."""
+
+    def __call__(self, obs):
+        return np.tile([0.0, 1.0], (len(obs), 1))
+
+
+class StudentAlwaysZero:
+    def __call__(self, obs):
+        return np.tile([100.0, -100.0], (len(obs), 1))
+
+
+def test_the_guide_acts_the_first_h_steps_of_each_episode_and_every_step_counts():
+    envs = SameStepEnvs("Counter-v0")  # episodes of 5 (truncated), 3 (terminated), 5, ... steps
+    next_obs = envs.reset(seed=0)
+    guided_count = np.zeros(1, np.int64)
+    rollout, _ = ppo_jsrl.collect_rollout(envs, StudentAlwaysZero(), np.random.default_rng(0), next_obs, 15,
+                                          GuideAlwaysOne(), 2, guided_count)
+    t = rollout["obs"][:, 0, 0]  # the step within its episode
+    assert rollout["guided"][:, 0].tolist() == (t < 2).tolist()
+    assert rollout["actions"][:, 0].tolist() == (t < 2).astype(int).tolist()  # the guide's 1, then the student's 0
+    assert len(rollout["obs"]) == 15 and rollout["guided"].sum() == 8  # 2 + 2 + 2 guided, 2 of the cut 4th episode
+    assert [(length, guided) for _, _, _, length, guided in rollout["episodes"]] == [(5, 2), (3, 2), (5, 2)]
+    assert guided_count[0] == 2  # the 4th episode is unfinished: its 2 guided steps carry over
+    # an episode shorter than h is the guide's all through
+    envs = SameStepEnvs("Counter-v0")
+    rollout, _ = ppo_jsrl.collect_rollout(envs, StudentAlwaysZero(), np.random.default_rng(0), envs.reset(seed=0), 8,
+                                          GuideAlwaysOne(), 4, np.zeros(1, np.int64))
+    assert [(length, guided) for _, _, _, length, guided in rollout["episodes"]] == [(5, 4), (3, 3)]
+
+
+def test_the_curriculum_steps_down_when_the_average_stops_improving():
+    curriculum = ppo_jsrl.JumpStartCurriculum(100, 4, window=2, tolerance=5.0, patience=2)
+    assert curriculum.levels == [100, 75, 50, 25, 0]
+    curriculum.update([10.0])  # fewer episodes than the window: nothing decided
+    assert curriculum.guide_steps == 100 and curriculum.best == -np.inf
+    curriculum.update([20.0])  # average 15: the stage's best
+    curriculum.update([30.0])  # average 25 > 15 + 5: improving
+    curriculum.update([22.0])  # average 26, not above 25 + 5: stale 1
+    assert curriculum.guide_steps == 100 and curriculum.stale == 1
+    curriculum.update([29.0])  # average 25.5: stale 2 = patience -> next stage, fresh statistics
+    assert curriculum.guide_steps == 75 and curriculum.returns == [] and curriculum.stale == 0
+    for _ in range(3):  # three more stages, each ending after window + patience = 4 episodes of no improvement
+        for _ in range(4):
+            curriculum.update([0.0])
+    assert curriculum.guide_steps == 0
+    curriculum.update([1e9] * 10)
+    assert curriculum.guide_steps == 0  # the last stage is the student alone, for good
+
+
+def test_guided_steps_stay_out_of_the_update_and_guided_episodes_out_of_the_returns(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    run_dir = ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "jsrl", teacher=str(teacher), guide_steps=40, eval_interval=0))
+    episodes = read_episodes(run_dir)
+    assert (episodes["guided_steps"] > 0).all()  # h stays 40 in 1024 steps: every episode began with the guide
+    scalars = EventAccumulator(run_dir).Reload()
+    assert "charts/episodic_return" not in scalars.Tags()["scalars"]  # so none is shown as the student's return
+    assert len(scalars.Scalars("charts/guided_return")) == len(episodes["return"])
+    share = [e.value for e in scalars.Scalars("jsrl/guide_share")]
+    assert all(0 < x < 1 for x in share) and [e.value for e in scalars.Scalars("jsrl/guide_steps")] == [40, 40]
+
+
+def test_default_guide_steps_are_the_teachers_mean_test_episode_length():
+    from common.teacher import DEFAULT_TEACHER, load_teacher
+
+    meta = load_teacher(DEFAULT_TEACHER)[1]
+    assert round(meta["cost"]["test_env_steps"] / meta["evaluation"]["episodes"]) == 189
+
+
+# ------------------------------------------------------------------ equivalences
+
+
+@pytest.mark.parametrize("script, overrides", [(ppo_kickstart, dict(kick_coef=0.0)), (ppo_jsrl, dict(guide_steps=0))])
+def test_the_method_switched_off_is_the_baseline_run_for_run(tmp_path, script, overrides):
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    baseline = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "baseline", seed=3)))
+    method = read_episodes(script.main(short_run(script.Args, tmp_path, "method", seed=3, teacher=str(teacher), **overrides)))
+    assert len(baseline["return"]) > 5
+    assert np.array_equal(baseline["return"], method["return"]) and np.array_equal(baseline["global_step"], method["global_step"])
+
+
+@pytest.mark.parametrize("script", script_modules(), ids=lambda m: m.__name__)
+def test_evaluation_leaves_training_unchanged(tmp_path, script):
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    fields = script.Args.__dataclass_fields__
+    extra = {**(dict(teacher=str(teacher)) if "teacher" in fields else {}), **(dict(guide_steps=40) if "guide_steps" in fields else {})}
+    off = script.main(short_run(script.Args, tmp_path, "off", seed=5, eval_interval=0, **extra))
+    on = script.main(short_run(script.Args, tmp_path, "on", seed=5, eval_interval=512, eval_episodes=2, **extra))
+    assert np.array_equal(read_episodes(off)["return"], read_episodes(on)["return"])
+    evaluations = read_evaluations(on)
+    assert sorted(evaluations) == [512, 1024] and all(len(r) == 2 for r in evaluations.values())
+    assert read_evaluations(off) == {}
