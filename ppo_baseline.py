@@ -342,7 +342,7 @@ def main(args: Args):
         save_agent(os.path.join(run_dir, "agent.pt"), agent.actor,
                    dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
     write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
-                                final_100_mean_return=episode_log.recent_mean(), sps=sps,
+                                final_100_mean_return=episode_log.recent_mean(), sps=int(global_step / (time.time() - start_time)),
                                 seconds=time.time() - start_time, **evaluator.summary(), **made_by))
     return run_dir
 

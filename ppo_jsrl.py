@@ -363,6 +363,9 @@ def main(args: Args):
             batch = Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
                           returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)))
             student = torch.from_numpy(~rollout["guided"].reshape(-1))
+            if not student.any():  # every step was the guide's: nothing of the student's to learn from
+                evaluator.maybe_evaluate(policy, global_step, final=iteration == num_iterations)
+                continue
             if not student.all():  # the guide's steps are not the student's policy: out of the update (see the docstring)
                 batch = Batch(*(field[student] for field in batch))
 
@@ -430,7 +433,7 @@ def main(args: Args):
         save_agent(os.path.join(run_dir, "agent.pt"), agent.actor,
                    dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=agent.hidden_sizes, seed=args.seed))
     write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
-                                final_100_mean_return=float(np.mean(own_returns[-100:] or [np.nan])), sps=sps,
+                                final_100_mean_return=float(np.mean(own_returns[-100:] or [np.nan])), sps=int(global_step / (time.time() - start_time)),
                                 seconds=time.time() - start_time, **evaluator.summary(), **made_by))
     return run_dir
 

@@ -58,7 +58,7 @@ METHODS = {
     "jsrl": Method("JSRL (teacher guides, curriculum)", ("ppo_jsrl.py",), True, teacher_acts=True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
-PAPER_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl")
+DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
           "kickstart": "tab:brown", "jsrl": "tab:pink", "sb3-ppo": "tab:gray"}
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
@@ -68,7 +68,7 @@ EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving 
 
 @dataclass
 class Args:
-    methods: tuple[str, ...] = PAPER_METHODS
+    methods: tuple[str, ...] = DEFAULT_METHODS
     """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra)"""
     seeds: tuple[int, ...] = (42, 100, 250, 500, 1000)
     """seeds of every method (the paper's five)"""
@@ -339,9 +339,10 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
     student_steps = int(summary["global_step"])
     solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, args.threshold, args.window)
     return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
-                env_steps_to_solve=solve_step, **student_alone_metrics(folder, student_steps, args.threshold),
-                guided_share=episodes["guided_steps"].sum() / student_steps if "guided_steps" in episodes else 0.0,
+                env_steps_to_solve=solve_step,
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
+                **student_alone_metrics(folder, student_steps, args.threshold),
+                guided_share=episodes["guided_steps"].sum() / student_steps if "guided_steps" in episodes else 0.0,
                 student_env_steps=student_steps,
                 env_steps_with_teacher=student_steps + (teacher_steps if METHODS[run.method].uses_teacher else 0),
                 sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),

@@ -129,6 +129,16 @@ def test_guided_steps_stay_out_of_the_update_and_guided_episodes_out_of_the_retu
     assert all(0 < x < 1 for x in share) and [e.value for e in scalars.Scalars("jsrl/guide_steps")] == [40, 40]
 
 
+def test_a_rollout_the_guide_acted_all_through_skips_the_update(tmp_path):
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    args = short_run(ppo_jsrl.Args, tmp_path, "all-guided", teacher=str(teacher), guide_steps=1000, eval_interval=512, eval_episodes=1)
+    run_dir = ppo_jsrl.main(args)
+    episodes = read_episodes(run_dir)
+    assert (episodes["guided_steps"] == episodes["length"]).all()  # h = 1000: the guide acts every step
+    assert sorted(read_evaluations(run_dir)) == [512, 1024]  # evaluated on schedule all the same
+
+
 def test_default_guide_steps_are_the_teachers_mean_test_episode_length():
     from common.teacher import DEFAULT_TEACHER, load_teacher
 
