@@ -26,7 +26,8 @@ EVAL_FILE = "eval.csv"
 def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int = EVAL_SEED_OFFSET):
     """Raw returns and lengths of `episodes` episodes, episode i reset with seed + i.
 
-    greedy_action maps a float32 observation batch of shape (1, obs_dim) to an action index.
+    greedy_action maps a float32 observation batch of shape (1, obs_dim), a tensor, to an action index (greedy() makes one
+    from a network; the periodic evaluation passes one that samples).
     """
     env = gym.make(env_id)
     returns, lengths = [], []
@@ -64,7 +65,6 @@ class StudentEvaluator:
         if self.file:
             self.csv = csv.writer(self.file)
             self.csv.writerow(["global_step", "episode", "return", "length"])
-            self.env = gym.make(env_id)
 
     def maybe_evaluate(self, policy, global_step: int, final: bool = False):
         """Evaluate policy (obs batch -> logits, numpy) if an evaluation is due at global_step; always at the end."""
@@ -72,21 +72,17 @@ class StudentEvaluator:
             return
         while self.next_step <= global_step:
             self.next_step += self.interval
-        returns = []
-        for i in range(self.episodes):
-            raise_if_stopped()
-            obs, _ = self.env.reset(seed=PERIODIC_EVAL_SEED_OFFSET + i)
-            done, total, length = False, 0.0, 0
-            while not done:
-                logits = policy(obs[None].astype(np.float32))[0]
-                action = int((logits + self.rng.gumbel(size=logits.shape)).argmax())  # a sample of softmax(logits)
-                obs, reward, terminated, truncated, _ = self.env.step(action)
-                total, length, done = total + float(reward), length + 1, terminated or truncated
-            self.env_steps += length
-            returns.append(total)
+
+        def act(obs):  # a sample of softmax(logits), by the Gumbel-max trick, from the evaluator's own generator
+            logits = policy(obs.numpy())[0]
+            return int((logits + self.rng.gumbel(size=logits.shape)).argmax())
+
+        returns, lengths = evaluate_policy(act, self.env_id, self.episodes, PERIODIC_EVAL_SEED_OFFSET)
+        self.env_steps += int(lengths.sum())
+        for i, (total, length) in enumerate(zip(returns, lengths)):
             self.csv.writerow([global_step, i + 1, f"{total:.4f}", length])
         self.file.flush()
-        self.means.append(float(np.mean(returns)))
+        self.means.append(float(returns.mean()))
         self.writer.add_scalar("eval/return", self.means[-1], global_step)
         self.writer.add_scalar("eval/env_steps", self.env_steps, global_step)
 
@@ -96,7 +92,6 @@ class StudentEvaluator:
     def close(self):
         if self.file:
             self.file.close()
-            self.env.close()
 
 
 def read_evaluations(run_dir: str) -> dict:
