@@ -235,7 +235,7 @@ def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> to
 
     full = len(advantages) - len(advantages) % minibatch_size
     head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
-    if minibatch_size > 1:
+    if minibatch_size > 1 and len(head):
         head = standardize(head)
     if len(tail) > 1:
         tail = standardize(tail[None])[0]
@@ -422,7 +422,8 @@ def main(args: Args):
             if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
                 last_print = time.time()
                 print(f"step {global_step:>8}/{num_iterations * batch_size} | SPS {sps:>5} | episodes {len(episode_log.returns):>5} "
-                      f"| mean raw return of its own episodes (last 100) {np.mean(own_returns[-100:] or [np.nan]):8.1f}", flush=True)
+                      f"| guide h {curriculum.guide_steps:>4} | mean raw return of the episodes it acted alone (last 100) "
+                      + (f"{np.mean(own_returns[-100:]):8.1f}" if own_returns else "none yet"), flush=True)
     finally:  # a stopped run keeps what it logged
         evaluator.close()
         writer.close()

@@ -214,7 +214,7 @@ def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> to
 
     full = len(advantages) - len(advantages) % minibatch_size
     head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
-    if minibatch_size > 1:
+    if minibatch_size > 1 and len(head):
         head = standardize(head)
     if len(tail) > 1:
         tail = standardize(tail[None])[0]
