@@ -627,7 +627,8 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
             baseline = np.array([r["final_100_return"] for r in by_method["ppo"]])
             poi, (plo, phi) = probability_of_improvement(finals, baseline, args.bootstrap_resamples)
             poi_text, p_text = f"{poi:.2f} {fmt_ci(plo, phi)}", f"{mann_whitney_exact_p(finals, baseline):.3f}"
-        lines.append(f"| {METHODS[m].label} | {iqm:.1f} {fmt_ci(lo, hi, 1)} | {poi_text} | {p_text} | {', '.join(f'{x:.1f}' for x in finals)} |")
+        lines.append(f"| {METHODS[m].label}{' †' if METHODS[m].teacher_acts else ''} | {iqm:.1f} {fmt_ci(lo, hi, 1)} | {poi_text} | {p_text} "
+                     f"| {', '.join(f'{x:.1f}' for x in finals)} |")
     lines += student_alone_section(methods, by_method, finished, args)
     lines += ["", "## Sample cost", ""]
     if teacher_cost_note:
