@@ -74,8 +74,9 @@ def run_script(*argv, cwd=None):
     return subprocess.run([sys.executable, *argv], cwd=cwd or ROOT, capture_output=True, text=True, timeout=300)
 
 
-def run_in_process(module, argv, capsys):
-    """(exit code, stderr) of `python <module> argv`, run in this process through the script's own parse_args,
+def run_in_process(module, argv, capsys, with_stdout=False):
+    """(exit code, stderr), or (exit code, stdout, stderr) with_stdout, of `python <module> argv`, run in this process
+    through the script's own parse_args,
     check_args and run_command: seconds cheaper than a new process. Only for commands that stop early (bad
     input): a valid one would run. The signal handlers and numpy error state run_command sets are restored."""
     import signal
@@ -95,4 +96,5 @@ def run_in_process(module, argv, capsys):
             signal.signal(s, handler)
         np.seterr(**saved_numpy)
         cli._stop_requested = False
-    return code, capsys.readouterr().err
+    captured = capsys.readouterr()
+    return (code, captured.out, captured.err) if with_stdout else (code, captured.err)

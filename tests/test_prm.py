@@ -8,7 +8,7 @@ import ppo_baseline
 import ppo_prm
 from common.metrics import read_episodes
 from common.teacher import QNetwork
-from tests.helpers import run_script, short_run, tiny_teacher
+from tests.helpers import run_in_process, run_script, short_run, tiny_teacher
 
 
 def hand_teacher():
@@ -98,10 +98,10 @@ def one_line_error(result):
     (["--physics-coef", "-inf"], "--physics-coef must be a finite number, not -inf"),
     (["--score", "vibes"], "invalid choice 'vibes' for argument '--score'"),
 ])
-def test_bad_input_gives_its_message_and_writes_nothing(tmp_path, flags, message):
-    result = run_script("ppo_prm.py", *flags, "--runs-dir", str(tmp_path / "runs"))
-    assert one_line_error(result), result.stderr
-    assert message in result.stderr
+def test_bad_input_gives_its_message_and_writes_nothing(tmp_path, flags, message, capsys):
+    code, err = run_in_process(ppo_prm, [*flags, "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code != 0 and err.startswith("error:") and err.strip().count("\n") == 0, err
+    assert message in err
     assert not (tmp_path / "runs").exists()
 
 

@@ -126,11 +126,12 @@ def test_a_teacher_with_non_finite_weights_is_refused_everywhere(tmp_path, value
     write_raw_teacher(tmp_path / "bad.pt", state)
     with pytest.raises(UserError, match="holds NaN or infinite values"):
         load_teacher(str(tmp_path / "bad.pt"), "LunarLander-v3", 8, 4)
-    for argv in (["ppo_prm.py", "--teacher", str(tmp_path / "bad.pt"), "--runs-dir", str(tmp_path / "runs")],
-                 ["train_teacher.py", "--evaluate", str(tmp_path / "bad.pt")]):
-        result = run_script(*argv)
-        assert one_line_error(result) and "holds NaN or infinite values" in result.stderr, result.stderr
-    assert not (tmp_path / "runs").exists()
+    if value != value:  # NaN: end to end as a user runs it too (inf takes the same path)
+        for argv in (["ppo_prm.py", "--teacher", str(tmp_path / "bad.pt"), "--runs-dir", str(tmp_path / "runs")],
+                     ["train_teacher.py", "--evaluate", str(tmp_path / "bad.pt")]):
+            result = run_script(*argv)
+            assert one_line_error(result) and "holds NaN or infinite values" in result.stderr, result.stderr
+        assert not (tmp_path / "runs").exists()
 
 
 def test_a_teacher_whose_q_values_overflow_is_refused(tmp_path):

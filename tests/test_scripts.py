@@ -2,6 +2,7 @@
 
 import ast
 import glob
+import importlib
 import os
 import re
 
@@ -12,7 +13,7 @@ import ppo_baseline
 import train_teacher
 from common.evaluate import evaluate_policy, load_agent_actor
 from common.metrics import read_episodes
-from tests.helpers import ROOT, ppo_scripts, run_script, short_run
+from tests.helpers import ROOT, ppo_scripts, run_in_process, run_script, short_run
 
 
 def test_smoke_run_writes_tensorboard_events_and_finite_raw_returns(tmp_path):
@@ -57,10 +58,10 @@ def documented_fields(script_path):
 
 
 @pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
-def test_help_lists_every_flag_with_its_doc(script):
-    result = run_script(script, "--help")
-    assert result.returncode == 0, result.stderr
-    text = re.sub(r"[│╭╮╰╯─\s]+", " ", result.stdout)
+def test_help_lists_every_flag_with_its_doc(script, capsys):
+    code, out, err = run_in_process(importlib.import_module(script[: -len(".py")]), ["--help"], capsys, with_stdout=True)
+    assert code == 0, err
+    text = re.sub(r"[│╭╮╰╯─\s]+", " ", out)
     for field, doc in documented_fields(os.path.join(ROOT, script)).items():
         assert doc, f"{script}: Args.{field} has no docstring"
         assert "--" + field.replace("_", "-") in text, f"--{field} missing from {script} --help"
@@ -68,11 +69,17 @@ def test_help_lists_every_flag_with_its_doc(script):
 
 
 @pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
-def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path):
-    result = run_script(script, "--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs"))
-    assert result.returncode != 0
-    assert result.stderr.strip().count("\n") == 0 and result.stderr.startswith("error:"), result.stderr
+def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path, capsys):
+    module = importlib.import_module(script[: -len(".py")])
+    code, err = run_in_process(module, ["--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code != 0
+    assert err.strip().count("\n") == 0 and err.startswith("error: --total-timesteps must be > 0"), err
     assert not (tmp_path / "runs").exists()
+
+
+def test_help_as_a_user_types_it():
+    result = run_script("ppo_prm.py", "--help")
+    assert result.returncode == 0 and "--alpha" in result.stdout and not result.stderr.strip()
 
 
 def test_unknown_env_gives_one_line_error(tmp_path):
