@@ -88,7 +88,7 @@ def main(args: Args):
                 print(f"{label:<22} run {repeat + 1}: {result['sps']:>6} SPS, peak {result['peak_mb']:.0f} MB", flush=True)
     peer_label = entries[0][0]
     lines = [f"Suite {args.suite}: {args.total_timesteps:,} steps, seed {args.seed}, {args.repeats} run(s) each, one thread a process",
-             "", f"Each ratio is taken within one repeat (the scripts ran back to back); the headline is the median of those ratios.", "",
+             "", "Each ratio is taken within one repeat (the scripts ran back to back); the headline is the median of those ratios.", "",
              f"| script | SPS per repeat | ratio to {peer_label}, median of repeats | ratio per repeat | peak memory MB (max) |",
              "|---|---|---|---|---|"]
     for label, _ in entries:

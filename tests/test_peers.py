@@ -12,7 +12,7 @@ import ppo_kickstart
 from common.env import SameStepEnvs
 from common.evaluate import read_evaluations
 from common.metrics import read_episodes
-from tests.helpers import CounterEnv, run_script, script_modules, short_run, tiny_teacher  # noqa: F401  (registers Counter-v0)
+from tests.helpers import CounterEnv, script_modules, short_run, tiny_teacher  # noqa: F401  (CounterEnv registers Counter-v0)
 
 # ------------------------------------------------------------------ kickstarting
 

@@ -12,7 +12,6 @@ import torch
 import ppo_baseline
 import ppo_prm
 from common import cli
-from common.checkpoint import save_checkpoint
 from common.cli import UserError
 from common.evaluate import load_agent_actor, summarize_returns
 from common.metrics import new_run_dir, read_episodes
