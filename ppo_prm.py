@@ -277,9 +277,8 @@ def approx_kl(logratio: torch.Tensor) -> float:
 
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate", "adam_eps",
-                                "clip_coef", "max_grad_norm", "target_kl", "hidden_size"),
+                                "clip_coef", "max_grad_norm", "target_kl", "hidden_size", "eval_episodes"),
                 non_negative=("ent_coef", "vf_coef", "progress_interval", "eval_interval"), unit_interval=("gamma", "gae_lambda"))
-    check_flags(args, positive=("eval_episodes",))
     if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
         raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
     if args.alpha < 0:

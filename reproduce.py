@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.checkpoint import provenance
-from common.evaluate import read_evaluations
+from common.evaluate import PERIODIC_EVAL_SEED_OFFSET, read_evaluations
 from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, warn
 from common.metrics import (SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability, steps_to_solve,
                             writable_dir)
@@ -62,7 +62,8 @@ DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", 
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
           "kickstart": "tab:brown", "jsrl": "tab:pink", "sb3-ppo": "tab:gray"}
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
-EVAL_FLAGS = ("--eval-interval", "10240", "--eval-episodes", "10")
+EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
+EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
 EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving average
 
 
@@ -451,12 +452,18 @@ def plot_band(ax, x, curves: list, method: str):
     ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
 
 
-def plot_curves(methods: list, runs: list, args: Args, path: str):
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (no display needed), imported only when a figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_curves(methods: list, runs: list, args: Args, path: str):
+    plt = pyplot()
     fig, (by_episode, by_step) = plt.subplots(1, 2, figsize=(13, 4.8))
     grid = np.linspace(0, args.total_timesteps, 200)
     for method in methods:
@@ -487,11 +494,7 @@ def plot_curves(methods: list, runs: list, args: Args, path: str):
 
 def plot_student_alone(methods: list, runs: list, args: Args, path: str):
     """Mean ± sample std over seeds of the student-only evaluation return, by env steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for method in methods:
         curves = [read_evaluations(run.folder(args.runs_dir)) for run in runs if run.method == method]
@@ -500,7 +503,7 @@ def plot_student_alone(methods: list, runs: list, args: Args, path: str):
             plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
     ax.axhline(args.threshold, color="teal", linestyle="--", label=f"solved ({args.threshold:g})")
     ax.set_xlabel("environment steps (student's training)")
-    ax.set_ylabel(f"raw return of the student alone ({EVAL_FLAGS[3]} episodes an evaluation)")
+    ax.set_ylabel(f"raw return of the student alone ({EVAL_EPISODES} episodes an evaluation)")
     ax.set_title(f"Student alone: mean ± sample std over {len(args.seeds)} seeds")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
@@ -516,10 +519,10 @@ def student_alone_section(methods: list, by_method: dict, finished: list, args: 
         return []
     finals = {m: np.array([r["eval_final_return"] for r in by_method[m]]) for m in evaluated}
     lines = ["", "## The student alone: the ranking", "",
-             f"Every PPO script evaluates the student acting alone: {EVAL_FLAGS[3]} episodes every {int(EVAL_FLAGS[1]):,} env steps "
-             "and at the end, env seeds 3,000,000 + i (disjoint from training's), sampling its policy as in training. These "
+             f"Every PPO script evaluates the student acting alone: {EVAL_EPISODES} episodes every {EVAL_INTERVAL:,} env steps "
+             f"and at the end, env seeds {PERIODIC_EVAL_SEED_OFFSET:,} + i (disjoint from training's), sampling its policy as in training. These "
              "returns compare like with like: a JSRL training episode is partly the teacher's. Final return: the mean of the "
-             f"last {EVAL_WINDOW} evaluations ({EVAL_WINDOW * int(EVAL_FLAGS[3])} episodes). Env steps to solve: the first "
+             f"last {EVAL_WINDOW} evaluations ({EVAL_WINDOW * EVAL_EPISODES} episodes). Env steps to solve: the first "
              f"evaluation at which the mean of the last {EVAL_WINDOW} evaluations reaches {args.threshold:g}, censored (`>`) at "
              "the run's steps. Evaluation steps are not training samples; the last column counts them.", "",
              "| rank | method | final return, student alone | env steps to solve, student alone | IQM [95% CI] "

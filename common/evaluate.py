@@ -13,7 +13,7 @@ import torch
 import tyro
 
 from common.checkpoint import check_network_meta, load_checkpoint, load_weights, save_checkpoint
-from common.cli import check_flags, raise_if_stopped, run_command
+from common.cli import check_flags, parse_args, raise_if_stopped, run_command
 from common.networks import mlp
 
 # Far from the seeds training uses (42 ... 1000), so evaluation episodes are not training episodes.
@@ -164,4 +164,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    run_command(main, tyro.cli(Args), check_args)
+    run_command(main, parse_args(Args), check_args)

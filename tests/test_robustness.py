@@ -73,6 +73,8 @@ def test_a_bad_flag_as_a_user_types_it(tmp_path):
         result = run_script(*argv, "--runs-dir", str(tmp_path / "runs"))
         assert one_line_error(result), result.stderr
     assert not (tmp_path / "runs").exists()
+    result = run_script("-m", "common.evaluate", "agent.pt", "--episodes", "abc")  # the evaluator's own main, too
+    assert one_line_error(result) and "--episodes" in result.stderr, result.stderr
 
 
 # ------------------------------------------------------------------ non-finite numbers stop a run
