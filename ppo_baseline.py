@@ -12,7 +12,7 @@ import os
 import random
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -54,6 +54,8 @@ class Args:
     # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
     env_id: str = "LunarLander-v3"
     """the id of the Gymnasium environment (discrete actions)"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
     total_timesteps: int = 200_000
     """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
     learning_rate: float = 3e-4
@@ -226,7 +228,7 @@ def main(args: Args):
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = SameStepEnvs(args.env_id, args.num_envs)
+    envs = SameStepEnvs(args.env_id, args.num_envs, args.reward_mode)
     obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
 
     from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first

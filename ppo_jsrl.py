@@ -25,7 +25,7 @@ import os
 import random
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -37,7 +37,7 @@ from common.env import SameStepEnvs
 from common.evaluate import StudentEvaluator, save_agent
 from common.metrics import EpisodeLog, new_run_dir, write_summary
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.teacher import DEFAULT_TEACHER, load_teacher
+from common.teacher import find_teacher, load_teacher
 
 
 @dataclass
@@ -68,6 +68,8 @@ class Args:
     # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
     env_id: str = "LunarLander-v3"
     """the id of the Gymnasium environment (discrete actions)"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
     total_timesteps: int = 200_000
     """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
     learning_rate: float = 3e-4
@@ -106,8 +108,8 @@ class Args:
     """width of the two hidden layers of the actor and of the critic"""
 
     # Jump-start RL
-    teacher: str = DEFAULT_TEACHER
-    """teacher file (made by train_teacher.py); its greedy policy is the guide"""
+    teacher: str | None = None
+    """teacher file (made by train_teacher.py); its greedy policy is the guide; default teachers/{env_id}.pt"""
     guide_steps: int | None = None
     """the guide's horizon h at the start; default the teacher's mean test episode length; 0 = ppo_baseline.py exactly"""
     curriculum_stages: int = 10
@@ -298,8 +300,9 @@ def main(args: Args):
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = SameStepEnvs(args.env_id, args.num_envs)
+    envs = SameStepEnvs(args.env_id, args.num_envs, args.reward_mode)
     obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
+    args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
     teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
     guide_steps = args.guide_steps
     if guide_steps is None:  # the teacher's mean episode length in its test

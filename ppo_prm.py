@@ -30,7 +30,7 @@ from common.env import SameStepEnvs
 from common.evaluate import StudentEvaluator, save_agent
 from common.metrics import EpisodeLog, new_run_dir, write_summary
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.teacher import DEFAULT_TEACHER, load_teacher
+from common.teacher import find_teacher, load_teacher
 
 TEACHER_SCORES = ("regret", "pbrs", "regret+physics")
 
@@ -63,6 +63,8 @@ class Args:
     # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
     env_id: str = "LunarLander-v3"
     """the id of the Gymnasium environment (discrete actions)"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
     total_timesteps: int = 200_000
     """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
     learning_rate: float = 3e-4
@@ -105,8 +107,8 @@ class Args:
     """step-wise score added to the rewards; none reproduces ppo_baseline.py exactly"""
     alpha: float = 1.0
     """weight of the teacher's score: r - alpha * regret, or r + alpha * (gamma Phi(s') - Phi(s)) for pbrs"""
-    teacher: str = DEFAULT_TEACHER
-    """teacher file (made by train_teacher.py) for the regret and pbrs scores"""
+    teacher: str | None = None
+    """teacher file (made by train_teacher.py) for the regret and pbrs scores; default teachers/{env_id}.pt"""
     physics_coef: float = 1.0
     """weight of the physics heuristic's shaping (physics and regret+physics scores)"""
 
@@ -297,12 +299,13 @@ def main(args: Args):
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = SameStepEnvs(args.env_id, args.num_envs)
+    envs = SameStepEnvs(args.env_id, args.num_envs, args.reward_mode)
     obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
     if args.score in ("physics", "regret+physics") and (not args.env_id.startswith("LunarLander") or obs_dim != 8):
         raise UserError(f"--score {args.score} is a heuristic for LunarLander's 8 observations; {args.env_id} has {obs_dim}")
     teacher = None
     if args.score in TEACHER_SCORES:  # frozen: eval mode, no gradients (load_teacher sees to it)
+        args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
         teacher, _ = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)
 
     from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first

@@ -1,13 +1,15 @@
 """Teacher: DQN that trains the frozen Q-network PRM reads its regret from.
 
 The paper's teacher is "a 75% win-rate policy trained for 500K steps" with no Q-network given; here it is
-a DQN (replay buffer, target network, linear epsilon schedule, Huber loss, gradient clipping), with
-rl-zoo's tuned LunarLander hyperparameters. During training the greedy policy is validated every
+a DQN (replay buffer, target network, linear epsilon schedule, Huber loss, gradient clipping). Its flags'
+defaults follow --env-id: rl-zoo's tuned DQN settings for that env (PRESETS below; --help --env-id X shows
+them), and any flag given explicitly wins. During training the greedy policy is validated every
 --eval-interval steps and the best one is kept (DQN's last network is often not its best); at the end
 that one is tested on 100 episodes whose seeds are disjoint from training and validation, and saved
 with the result.
 
     python train_teacher.py --save-path teachers/LunarLander-v3.pt      # how the shipped teacher was made
+    python train_teacher.py --env-id MountainCar-v0 --save-path teachers/MountainCar-v0.pt
     python train_teacher.py --evaluate teachers/LunarLander-v3.pt       # test a teacher file alone
 """
 
@@ -15,6 +17,7 @@ import copy
 import json
 import os
 import random
+import sys
 import time
 from dataclasses import dataclass
 
@@ -24,7 +27,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from common.checkpoint import provenance
-from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command, warn
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
 from common.metrics import EpisodeLog, new_run_dir, write_summary
@@ -54,11 +57,11 @@ class Args:
     progress_interval: float = 10.0
     """seconds between two progress lines on stdout"""
 
-    # Algorithm: rl-zoo's tuned DQN for LunarLander
+    # Algorithm: the shipped LunarLander teacher's settings; other envs take their PRESETS as defaults
     env_id: str = "LunarLander-v3"
     """the id of the Gymnasium environment (discrete actions)"""
     total_timesteps: int = 500_000
-    """total environment steps (the paper's teacher budget)"""
+    """total environment steps (LunarLander: 500k, the paper's teacher budget)"""
     learning_rate: float = 6.3e-4
     """learning rate of the Adam optimizer"""
     buffer_size: int = 50_000
@@ -80,7 +83,7 @@ class Args:
     train_frequency: int = 4
     """environment steps between two training phases"""
     gradient_steps: int = 1
-    """gradient steps per training phase (rl-zoo does 4 here: 1 per env step, ~17 min on this CPU; 1 keeps it ~5)"""
+    """gradient steps per training phase (for LunarLander rl-zoo does 4, 1 per env step, ~17 min on this CPU; 1 keeps it ~5)"""
     max_grad_norm: float = 10.0
     """maximum global norm of the gradient (SB3's DQN default)"""
     hidden_sizes: tuple[int, ...] = (256, 256)
@@ -93,6 +96,42 @@ class Args:
     """episodes per validation"""
     test_episodes: int = 100
     """episodes of the final test (seeds disjoint from training and validation)"""
+
+
+# rl-zoo's tuned DQN hyperparameters (rl-baselines3-zoo, hyperparams/dqn.yml), as the defaults of these flags
+# when --env-id is that env; gradient_steps -1 there means one per env step. LunarLander keeps the shipped
+# teacher's own settings above (500k steps, 1 gradient step per phase, 1,000 random steps first).
+PRESETS = {
+    "LunarLander-v3": {},
+    "MountainCar-v0": dict(total_timesteps=120_000, learning_rate=4e-3, batch_size=128, buffer_size=10_000, learning_starts=1_000,
+                           gamma=0.98, target_network_frequency=600, train_frequency=16, gradient_steps=8,
+                           exploration_fraction=0.2, end_e=0.07, hidden_sizes=(256, 256)),
+    "Acrobot-v1": dict(total_timesteps=100_000, learning_rate=6.3e-4, batch_size=128, buffer_size=50_000, learning_starts=0,
+                       gamma=0.99, target_network_frequency=250, train_frequency=4, gradient_steps=4,
+                       exploration_fraction=0.12, end_e=0.1, hidden_sizes=(256, 256)),
+    "CartPole-v1": dict(total_timesteps=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1_000,
+                        gamma=0.99, target_network_frequency=10, train_frequency=256, gradient_steps=128,
+                        exploration_fraction=0.16, end_e=0.04, hidden_sizes=(256, 256)),
+}
+
+
+def env_id_in(argv: list) -> str:
+    """The --env-id given on the command line (tyro's spellings), else the default."""
+    for i, arg in enumerate(argv):
+        if arg in ("--env-id", "--env_id") and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(("--env-id=", "--env_id=")):
+            return arg.split("=", 1)[1]
+    return Args.env_id
+
+
+def parse_with_preset(argv=None) -> Args:
+    """The flags, with --env-id's preset as their defaults; an env without one gets the LunarLander settings, said in one line."""
+    argv = sys.argv[1:] if argv is None else argv
+    env_id = env_id_in(argv)
+    if env_id not in PRESETS and "--evaluate" not in argv and not any(a.startswith("--evaluate=") for a in argv):
+        warn(f"no tuned preset for {env_id} (there are: {', '.join(PRESETS)}); its flags default to LunarLander's settings")
+    return parse_args(Args, argv, default=Args(env_id=env_id, **PRESETS.get(env_id, {})))
 
 
 def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> float:
@@ -246,4 +285,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")
+    run_command(main, parse_with_preset(), check_args, "stopped; what was logged so far is kept in its run folder")

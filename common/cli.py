@@ -31,14 +31,17 @@ def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def parse_args(args_cls, argv=None):
-    """tyro.cli(args_cls), with a parse error (unknown flag, bad value, invalid choice) told in one line."""
+def parse_args(args_cls, argv=None, default=None):
+    """tyro.cli(args_cls), with a parse error (unknown flag, bad value, invalid choice) told in one line.
+
+    default: an args_cls instance whose values are the flags' defaults (what --help shows).
+    """
     import tyro
 
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured):
-            return tyro.cli(args_cls, args=argv)
+            return tyro.cli(args_cls, args=argv, default=default)
     except SystemExit as e:
         if e.code in (0, None):
             sys.stderr.write(captured.getvalue())

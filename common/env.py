@@ -6,8 +6,6 @@ import numpy as np
 from common.cli import UserError
 
 
-
-
 class SameStepEnvs:
     """num_envs copies of an env stepped in turn; an episode that ends is reset in that same step.
 
@@ -18,14 +16,20 @@ class SameStepEnvs:
     plain loop because the vector env and its statistics wrapper cost ~24 us a step, almost as much as
     LunarLander's own physics, and a tenth of a whole PPO step. Returns are summed from the env's own
     rewards, so the episodes reported are always raw returns.
+
+    reward_mode "delayed" turns the env's reward into a delayed one, for the learner only: each episode's
+    summed reward is paid at its last step (termination or truncation) and 0 before. The episodes listed
+    carry the raw return in either mode.
     """
 
-    def __init__(self, env_id: str, num_envs: int = 1):
+    def __init__(self, env_id: str, num_envs: int = 1, reward_mode: str = "dense"):
         try:
             gym.spec(env_id)
         except gym.error.Error as e:
             raise UserError(f"unknown environment {env_id!r} ({e})")
-        self.env_id = env_id
+        if reward_mode not in ("dense", "delayed"):
+            raise UserError(f"reward mode must be dense or delayed, not {reward_mode!r}")
+        self.env_id, self.delayed = env_id, reward_mode == "delayed"
         self.envs = [gym.make(env_id) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
@@ -50,7 +54,8 @@ class SameStepEnvs:
 
         next_obs of an env whose episode just ended is already the next episode's first observation;
         final_obs is then the true next observation of every env (None when no episode ended), and
-        episodes lists (env index, raw return, length) of each episode that ended.
+        episodes lists (env index, raw return, length) of each episode that ended. rewards are the
+        learner's: the env's own, or in delayed mode the episode's raw return at its last step, else 0.
         """
         n = self.num_envs
         next_obs = np.empty((n, self.obs_dim), np.float32)
@@ -58,10 +63,11 @@ class SameStepEnvs:
         last_obs, episodes = {}, []
         for i, env in enumerate(self.envs):
             obs, reward, terminated[i], truncated[i], _ = env.step(int(actions[i]))
-            rewards[i] = reward
             self.returns[i] += reward
             self.lengths[i] += 1
-            if terminated[i] or truncated[i]:
+            ended_here = terminated[i] or truncated[i]
+            rewards[i] = (self.returns[i] if ended_here else 0.0) if self.delayed else reward
+            if ended_here:
                 last_obs[i] = obs
                 episodes.append((i, float(self.returns[i]), int(self.lengths[i])))
                 self.returns[i], self.lengths[i] = 0.0, 0

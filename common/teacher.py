@@ -10,11 +10,19 @@ import os
 import torch
 import torch.nn as nn
 
+from common.cli import UserError
 from common.checkpoint import NETWORK_META, check_env_match, check_network_meta, load_checkpoint, load_weights, save_checkpoint
 from common.networks import mlp
 
-# The shipped teacher, found from any working directory.
-DEFAULT_TEACHER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "teachers", "LunarLander-v3.pt")
+TEACHERS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "teachers")  # found from any working directory
+
+
+def default_teacher(env_id: str) -> str:
+    """Where the shipped teacher of env_id is: teachers/{env_id}.pt."""
+    return os.path.join(TEACHERS_DIR, f"{env_id}.pt")
+
+
+DEFAULT_TEACHER = default_teacher("LunarLander-v3")  # the paper's teacher
 REQUIRED_META = {**NETWORK_META, "total_timesteps": int, "seed": int}
 
 
@@ -33,6 +41,18 @@ def save_teacher(path: str, q_network: QNetwork, meta: dict):
     missing = [k for k in REQUIRED_META if k not in meta]
     assert not missing, f"teacher metadata lacks {missing}"
     save_checkpoint(path, "teacher", meta, q_network.state_dict())
+
+
+def find_teacher(path: str | None, env_id: str) -> str:
+    """The teacher file a run uses: path if given, else env_id's shipped one; UserError saying how to train one if it is missing."""
+    if path is not None:
+        return path
+    path = default_teacher(env_id)
+    if not os.path.exists(path):
+        relative = os.path.join("teachers", os.path.basename(path))
+        raise UserError(f"no teacher for {env_id} (looked for {relative}): train one with `python train_teacher.py --env-id {env_id} "
+                        f"--save-path {relative}`, or give one with --teacher")
+    return path
 
 
 def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None):
