@@ -8,6 +8,7 @@ stopped reproduction resumes where it stopped; a failed run is reported and does
     python reproduce.py                                  # the paper's grid: 5 methods x 5 seeds x 200k steps
     python reproduce.py --methods ppo sb3-ppo --out-dir results/baseline_vs_sb3
     python reproduce.py --report-only                    # rewrite the report from finished runs
+    python reproduce.py --suite sparse                   # sparse and delayed rewards: results/sparse
 """
 
 import contextlib
@@ -25,6 +26,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -33,7 +35,7 @@ from common.evaluate import PERIODIC_EVAL_SEED_OFFSET, read_evaluations
 from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, warn
 from common.metrics import (SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability, steps_to_solve,
                             writable_dir)
-from common.teacher import DEFAULT_TEACHER, load_teacher
+from common.teacher import default_teacher, find_teacher, load_teacher
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 
@@ -61,6 +63,33 @@ METHODS = {
 DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
           "kickstart": "tab:brown", "jsrl": "tab:pink", "sb3-ppo": "tab:gray"}
+
+
+@dataclass(frozen=True)
+class Task:
+    """An env and the reward the learner sees; every score reported is the env's raw return."""
+
+    env_id: str
+    reward_mode: str = "dense"
+    why: str = ""  # one line on what the task tests, for the report
+
+    @property
+    def name(self) -> str:
+        return self.env_id + ("-delayed" if self.reward_mode == "delayed" else "")
+
+    def flags(self) -> list:
+        return ["--env-id", self.env_id] + (["--reward-mode", self.reward_mode] if self.reward_mode != "dense" else [])
+
+
+SUITES = {
+    "paper": (Task("LunarLander-v3"),),
+    "sparse": (
+        Task("MountainCar-v0", why="sparse: -1 a step until the goal, so no reward tells a good step from a bad one"),
+        Task("Acrobot-v1", why="sparse, the control case: -1 a step until the swing-up, but PPO learns it alone"),
+        Task("LunarLander-v3", "delayed", why="delayed: the episode's summed reward paid at its last step, 0 before"),
+    ),
+}
+SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl")}
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
 EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
 EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
@@ -69,26 +98,30 @@ EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving 
 
 @dataclass
 class Args:
-    methods: tuple[str, ...] = DEFAULT_METHODS
-    """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra)"""
+    suite: Literal["paper", "sparse"] = "paper"
+    """the study: paper (Tables 1-2 on LunarLander) or sparse (MountainCar, Acrobot and LunarLander with a delayed reward)"""
+    methods: tuple[str, ...] | None = None
+    """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra);
+    default: the suite's (paper: all but sb3-ppo; sparse: ppo prm pbrs kickstart jsrl)"""
     seeds: tuple[int, ...] = (42, 100, 250, 500, 1000)
     """seeds of every method (the paper's five)"""
     total_timesteps: int = 200_000
     """environment steps of each run"""
     alpha: float = 1.0
     """weight of the teacher's score (prm, prm+physics, pbrs)"""
-    teacher: str = DEFAULT_TEACHER
-    """teacher file for the methods that use one"""
+    teacher: str | None = None
+    """teacher file for the methods that use one (paper suite only); default teachers/{env_id}.pt of each task"""
     workers: int = os.cpu_count() or 1
     """runs at a time on this machine (one torch thread each)"""
-    runs_dir: str = "runs/reproduce"
-    """where the runs' folders go (a run whose folder holds a finished run of the same command is not rerun)"""
-    out_dir: str = "results"
-    """where the report goes: report.md, runs.csv, learning_curves*.png"""
+    runs_dir: str | None = None
+    """where the runs' folders go (a run whose folder holds a finished run of the same command is not rerun); default
+    runs/reproduce (paper suite) or runs/{suite}"""
+    out_dir: str | None = None
+    """where the report goes: report.md, runs.csv, figures; default results (paper suite) or results/{suite}"""
     window: int = 100
     """episodes of the moving average for 'solved' (metric 1) and stability (metric 3)"""
-    threshold: float = 200.0
-    """raw return at which the moving average counts as solved"""
+    threshold: float | None = None
+    """raw return at which the moving average counts as solved; default: the env's reward_threshold (LunarLander: 200)"""
     report_only: bool = False
     """do not run anything; write the report from the finished runs"""
     ray: str | None = None
@@ -103,6 +136,7 @@ class Run:
     seed: int
     name: str
     command: list
+    task: Task = SUITES["paper"][0]
 
     def folder(self, runs_dir):
         return os.path.join(runs_dir, self.name)
@@ -114,18 +148,54 @@ def repo_relative(path: str) -> str:
     return os.path.abspath(path) if relative.startswith("..") else relative
 
 
+def resolve_suite(args: Args) -> Args:
+    """Fill the flags left at None with the suite's defaults (in place; calling it twice changes nothing)."""
+    if args.methods is None:
+        args.methods = SUITE_METHODS[args.suite]
+    if args.runs_dir is None:
+        args.runs_dir = "runs/reproduce" if args.suite == "paper" else f"runs/{args.suite}"
+    if args.out_dir is None:
+        args.out_dir = "results" if args.suite == "paper" else f"results/{args.suite}"
+    if args.suite == "paper":
+        args.teacher = args.teacher or default_teacher(SUITES["paper"][0].env_id)
+        args.threshold = env_threshold(SUITES["paper"][0].env_id) if args.threshold is None else args.threshold
+    return args
+
+
+def env_threshold(env_id: str) -> float:
+    import gymnasium as gym
+
+    threshold = gym.spec(env_id).reward_threshold
+    if threshold is None:
+        raise UserError(f"{env_id} has no reward_threshold: give --threshold")
+    return float(threshold)
+
+
+def task_teacher(task: Task, args: Args) -> str:
+    return args.teacher if args.suite == "paper" else find_teacher(None, task.env_id)
+
+
+def task_threshold(task: Task, args: Args) -> float:
+    return args.threshold if args.threshold is not None else env_threshold(task.env_id)
+
+
 def plan_runs(args: Args) -> list:
     runs = []
-    for method in args.methods:
-        spec = METHODS[method]
-        for seed in args.seeds:
-            name = f"{method}__seed{seed}"
-            command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps), "--threads", "1"]
-            if spec.uses_teacher:
-                command += (["--alpha", repr(args.alpha)] if spec.command[0] == "ppo_prm.py" else []) + ["--teacher", repo_relative(args.teacher)]
-            if spec.command[0] != "benchmarks/sb3_peers.py":
-                command += ["--progress-interval", "30", *EVAL_FLAGS]
-            runs.append(Run(method, seed, name, command))
+    for task in SUITES[args.suite]:
+        for method in args.methods:
+            spec = METHODS[method]
+            for seed in args.seeds:
+                # the paper suite keeps its run names and commands, so its finished runs are found again
+                name = f"{method}__seed{seed}" if args.suite == "paper" else f"{task.name}__{method}__seed{seed}"
+                command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps), "--threads", "1"]
+                if args.suite != "paper":
+                    command += task.flags()
+                if spec.uses_teacher:
+                    command += ((["--alpha", repr(args.alpha)] if spec.command[0] == "ppo_prm.py" else [])
+                                + ["--teacher", repo_relative(task_teacher(task, args))])
+                if spec.command[0] != "benchmarks/sb3_peers.py":
+                    command += ["--progress-interval", "30", *EVAL_FLAGS]
+                runs.append(Run(method, seed, name, command, task))
     return runs
 
 
@@ -334,15 +404,16 @@ def run_metrics(run: Run, args: Args, teacher_steps: int) -> dict:
     folder = run.folder(args.runs_dir)
     episodes = read_episodes(folder)
     returns = episodes["return"]
-    solve_episode, solved = episodes_to_solve(returns, args.threshold, args.window)
+    threshold = task_threshold(run.task, args)
+    solve_episode, solved = episodes_to_solve(returns, threshold, args.window)
     with open(os.path.join(folder, SUMMARY_FILE)) as f:
         summary = json.load(f)
     student_steps = int(summary["global_step"])
-    solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, args.threshold, args.window)
-    return dict(method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
+    solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, threshold, args.window)
+    return dict(task=run.task.name, method=run.method, seed=run.seed, episodes=len(returns), episodes_to_solve=solve_episode, solved=solved,
                 env_steps_to_solve=solve_step,
                 final_100_return=final_average(returns, args.window), stability=stability(returns, args.window),
-                **student_alone_metrics(folder, student_steps, args.threshold),
+                **student_alone_metrics(folder, student_steps, threshold),
                 guided_share=episodes["guided_steps"].sum() / student_steps if "guided_steps" in episodes else 0.0,
                 student_env_steps=student_steps,
                 env_steps_with_teacher=student_steps + (teacher_steps if METHODS[run.method].uses_teacher else 0),
@@ -658,25 +729,172 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
     return rows
 
 
+def teacher_info(task: Task, args: Args) -> dict:
+    """The task's teacher: its file, its own test (raw return over disjoint-seed episodes) and its cost in env steps."""
+    path = task_teacher(task, args)
+    meta = load_teacher(path)[1]
+    evaluation = meta.get("evaluation", {})
+    cost = meta.get("cost", {}).get("env_steps")
+    return dict(path=repo_relative(path), env_id=meta["env_id"], mean=evaluation.get("mean_return", float("nan")),
+                std=evaluation.get("std_return", float("nan")), episodes=evaluation.get("episodes", 0),
+                solved_rate=evaluation.get("solved_rate"), cost=int(cost if cost is not None else meta["total_timesteps"]),
+                cost_is_bound=cost is None, command=meta.get("command", "unknown"))
+
+
+def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dict, path: str):
+    """One column per task: the student alone (top) and the training episodes' raw return (bottom), by env steps."""
+    plt = pyplot()
+    fig, axes = plt.subplots(2, len(tasks), figsize=(5.2 * len(tasks), 8.4), squeeze=False)
+    grid = np.linspace(0, args.total_timesteps, 200)
+    for column, task in enumerate(tasks):
+        alone, training = axes[0, column], axes[1, column]
+        for method in methods:
+            task_runs = [r for r in runs if r.method == method and r.task == task]
+            curves = [c for c in (read_evaluations(r.folder(args.runs_dir)) for r in task_runs) if c]
+            if curves and len({tuple(c) for c in curves}) == 1:
+                plot_band(alone, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+            by_step = []
+            for run in task_runs:
+                episodes = read_episodes(run.folder(args.runs_dir))
+                ma = moving_average(episodes["return"], args.window)
+                if len(ma):
+                    by_step.append(np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan))
+            if by_step:
+                plot_band(training, grid, by_step, method)
+        threshold = task_threshold(task, args)
+        for ax in (alone, training):
+            ax.axhline(threshold, color="teal", linestyle="--", label=f"solved ({threshold:g})")
+            if task.name in teachers:
+                ax.axhline(teachers[task.name]["mean"], color="black", linestyle=":", label="teacher's test return")
+            ax.set_xlabel("environment steps (student's training)")
+            ax.grid(alpha=0.3)
+        alone.set_title(f"{task.name}: the student alone")
+        alone.set_ylabel(f"raw return ({EVAL_EPISODES}-episode evaluations)")
+        training.set_title(f"{task.name}: training episodes")
+        training.set_ylabel(f"raw return, {args.window}-episode moving average")
+    axes[0, 0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"mean ± sample std over {len(args.seeds)} seeds (JSRL's training episodes are partly the teacher's)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
+    """The report of a multi-task suite: per task, every method ranked on the student alone, beside the teacher."""
+    os.makedirs(args.out_dir, exist_ok=True)
+    tasks = list(SUITES[args.suite])
+    finished = [r for r in runs if is_finished(r, args.runs_dir)]
+    unfinished = [r for r in runs if r not in finished]
+    uses_teacher = any(METHODS[m].uses_teacher for m in args.methods)
+    teachers = {task.name: teacher_info(task, args) for task in tasks} if uses_teacher else {}
+    rows = [run_metrics(r, args, teachers[r.task.name]["cost"] if teachers else 0) for r in finished]
+    with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["task", "method"])
+        writer.writeheader()
+        writer.writerows(rows)
+    methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
+    lines = [
+        f"# StepScorer: the {args.suite} suite",
+        "",
+        f"- command: `{made['command']}`",
+        f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
+        f"- grid: {len(tasks)} tasks x {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
+        f"{args.total_timesteps:,} env steps a run for every task and method" + (f", alpha = {args.alpha}" if uses_teacher else ""),
+        f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
+        else "- wall time: not measured by this command (report written from finished runs)",
+        "- every return below is the raw environment return, whatever reward the learner saw; shaped or delayed rewards are never scores",
+        "- ± is the sample standard deviation over seeds (ddof=1); `>` marks a time to solve censored at the run's steps (a lower bound)",
+        "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
+        "- on CPU(s): " + ", ".join(sorted({f"{r['cpu']}" for r in rows})) + " (bitwise reproducible on one CPU model, not across models)",
+    ]
+    for run in unfinished:
+        log = os.path.join(run.folder(args.runs_dir), "log.txt")
+        lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
+    lines += ["", "## The tasks and their teachers", "",
+              "Each teacher was trained by `train_teacher.py` (DQN) and tested greedily on its own disjoint-seed episodes. "
+              "Its cost counts every env step it took: training, validation and test.", "",
+              "| task | what it tests | solved at | teacher | teacher's test return | teacher solved rate | teacher's env steps | made by |",
+              "|---|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        t = teachers.get(task.name)
+        teacher_cells = (f"`{t['path']}` | {t['mean']:.1f} ± {t['std']:.1f} ({t['episodes']} episodes) | {t['solved_rate']} "
+                         f"| {'≥' if t['cost_is_bound'] else ''}{t['cost']:,} | `{t['command']}`") if t else "– | – | – | – | –"
+        lines.append(f"| {task.name} | {task.why} | {task_threshold(task, args):g} | {teacher_cells} |")
+    if any(t.reward_mode == "delayed" for t in tasks) and teachers:
+        lines += ["", "A delayed task's teacher is the env's shipped teacher, which learned from the **dense** reward: it tests delayed "
+                  "credit with a teacher known to be good, not whether a teacher can be learned from the delayed reward."]
+    lines += ["", "## Per task: the student alone, ranked", "",
+              f"Final return: the student acting alone, the mean of its last {EVAL_WINDOW} evaluations ({EVAL_WINDOW * EVAL_EPISODES} "
+              f"episodes; {EVAL_EPISODES} episodes every {EVAL_INTERVAL:,} env steps, env seeds {PERIODIC_EVAL_SEED_OFFSET:,} + i). Env steps "
+              f"to solve: the first evaluation at which the mean of the last {EVAL_WINDOW} evaluations reaches the task's threshold. "
+              "IQM and P(> PPO) follow rliable (95% percentile bootstrap; `degenerate` marks an interval shrunk to a point), with the "
+              "exact two-sided Mann-Whitney p beside P. Training return: the last 100 training episodes' raw return (JSRL's are "
+              "partly acted by its teacher, †). Env steps with the teacher: the student's plus the teacher's cost."]
+    for task in tasks:
+        by_method = {m: [r for r in rows if r["method"] == m and r["task"] == task.name] for m in methods}
+        by_method = {m: rs for m, rs in by_method.items() if rs}
+        finals = {m: np.array([r["eval_final_return"] for r in rs]) for m, rs in by_method.items()}
+        t = teachers.get(task.name)
+        lines += ["", f"### {task.name}", "", f"{task.why}; solved at {task_threshold(task, args):g}" +
+                  (f"; the teacher's own test return: {t['mean']:.1f} ± {t['std']:.1f}." if t else "."), "",
+                  "| rank | method | final return, student alone | env steps to solve, student alone | IQM [95% CI] "
+                  "| P(> PPO) [95% CI], exact p | per seed | training return (last 100) | env steps with the teacher |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+
+        def versus(m, other):
+            if other not in finals or m == other:
+                return "–"
+            poi, (low, high) = probability_of_improvement(finals[m], finals[other], args.bootstrap_resamples)
+            return f"{poi:.2f} {fmt_ci(low, high)}, p = {mann_whitney_exact_p(finals[m], finals[other]):.3f}"
+
+        for rank, m in enumerate(sorted(by_method, key=lambda m: -np.nanmean(finals[m])), 1):
+            rs = by_method[m]
+            iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
+            lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
+                         f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                         f"| {versus(m, 'ppo')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                         f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
+                         f"| {rs[0]['env_steps_with_teacher']:,} |")
+        if "prm" in finals:
+            others = [m for m in finals if m != "prm"]
+            lines += ["", "PRM against each: " + "; ".join(f"P(PRM > {m}) = {versus('prm', m)}" for m in others) + "."]
+    plot_suite(tasks, methods, finished, args, teachers, os.path.join(args.out_dir, "curves.png"))
+    lines += ["", "## Curves", "", "![curves](curves.png)"]
+    report = os.path.join(args.out_dir, "report.md")
+    with open(report, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"report written to {report}")
+    return rows
+
+
 def check_args(args: Args):
+    if args.teacher is not None and args.suite != "paper":
+        raise UserError(f"--teacher is for the paper suite; the {args.suite} suite takes each task's teachers/{{env_id}}.pt")
+    resolve_suite(args)
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
     check_flags(args, positive=("workers", "total_timesteps", "window", "bootstrap_resamples"))
     if not args.seeds or len(set(args.seeds)) != len(args.seeds):
         raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
-    if any(METHODS[m].uses_teacher for m in args.methods):
-        load_teacher(args.teacher)  # refuse a bad teacher before starting dozens of runs
+    for task in SUITES[args.suite]:
+        task_threshold(task, args)
+        if any(METHODS[m].uses_teacher for m in args.methods):
+            path = task_teacher(task, args)
+            teacher_env = load_teacher(path)[1]["env_id"]  # refuse a missing or bad teacher before starting dozens of runs
+            if teacher_env != task.env_id:
+                raise UserError(f"{path} is a teacher for {teacher_env}, not for {task.env_id}")
 
 
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
+    resolve_suite(args)
     writable_dir(args.out_dir, "--out-dir")  # before the grid, not after it
     lock = GridLock(writable_dir(args.runs_dir, "--runs-dir"))
     try:
         runs = plan_runs(args)
         grid_seconds, failed = (None, []) if args.report_only else run_grid(runs, args, made_by["code_version"])
-        rows = write_report(runs, args, grid_seconds, made_by)
+        rows = (write_report if args.suite == "paper" else write_suite_report)(runs, args, grid_seconds, made_by)
     finally:
         lock.release()
     if failed:

@@ -51,7 +51,7 @@ def find_teacher(path: str | None, env_id: str) -> str:
     if not os.path.exists(path):
         relative = os.path.join("teachers", os.path.basename(path))
         raise UserError(f"no teacher for {env_id} (looked for {relative}): train one with `python train_teacher.py --env-id {env_id} "
-                        f"--save-path {relative}`, or give one with --teacher")
+                        f"--save-path {relative}`")
     return path
 
 

@@ -25,7 +25,7 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run(tmp_path):
     assert "| PPO (baseline) |" in report and "| PPO + PRM (regret) |" in report and "(learning_curves.png)" in report
     assert (out / "learning_curves.png").stat().st_size > 1000
     rows = (out / "runs.csv").read_text().strip().splitlines()
-    assert len(rows) == 5 and rows[0].startswith("method,seed,episodes,episodes_to_solve,solved,env_steps_to_solve,final_100_return")
+    assert len(rows) == 5 and rows[0].startswith("task,method,seed,episodes,episodes_to_solve,solved,env_steps_to_solve,final_100_return")
 
     kept = (runs / "ppo__seed1" / "episodes.csv").stat().st_mtime_ns
     shutil.rmtree(runs / "prm__seed2")
@@ -50,7 +50,7 @@ def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeyp
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=200)
     with pytest.raises(RunError, match="1 of 2 runs failed"):  # a grid with a failed run does not exit 0
         reproduce.main(args)
-    assert (tmp_path / "out" / "runs.csv").read_text().splitlines()[1].startswith("ppo,1,")  # the other run is reported
+    assert (tmp_path / "out" / "runs.csv").read_text().splitlines()[1].startswith("LunarLander-v3,ppo,1,")  # the other run is reported
     report = (tmp_path / "out" / "report.md").read_text()
     assert "**missing run** broken__seed1: failed, log" in report
     assert "--num-steps must be > 0" in (tmp_path / "runs" / "broken__seed1" / "log.txt").read_text()

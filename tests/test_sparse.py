@@ -1,0 +1,171 @@
+"""Sparse and delayed rewards: --reward-mode delayed, the teacher presets, the teacher per env and the sparse suite's grid."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import ppo_baseline
+import reproduce
+import train_teacher
+from common.env import SameStepEnvs
+from common.metrics import read_episodes
+from common.networks import NumpyMLP
+from tests.helpers import ppo_scripts, run_in_process, script_modules, short_run  # noqa: F401  (registers Counter-v0)
+
+
+def step_through(env_id: str, reward_mode: str, steps: int, seed: int = 3):
+    """(rewards, terminated, truncated, episodes) of steps fixed-seed random actions."""
+    envs = SameStepEnvs(env_id, 2, reward_mode)
+    envs.reset(seed=seed)
+    actions = np.random.default_rng(seed).integers(0, envs.single_action_space.n, (steps, 2))
+    out = [envs.step(a) for a in actions]
+    envs.close()
+    rewards, terminated, truncated = (np.stack([o[i] for o in out]) for i in (1, 2, 3))
+    return rewards, terminated, truncated, [[(t, *e) for e in o[5]] for t, o in enumerate(out)]
+
+
+@pytest.mark.parametrize("env_id", ["Counter-v0", "CartPole-v1", "LunarLander-v3"])
+def test_delayed_rewards_pay_each_episode_sum_at_its_last_step_and_leave_raw_returns_alone(env_id):
+    dense, terminated, truncated, dense_episodes = step_through(env_id, "dense", 600)
+    delayed, terminated_d, truncated_d, delayed_episodes = step_through(env_id, "delayed", 600)
+    assert dense_episodes == delayed_episodes  # the same episodes, raw returns and lengths
+    assert (terminated == terminated_d).all() and (truncated == truncated_d).all()
+    ended = terminated | truncated
+    assert (delayed[~ended] == 0).all()  # nothing is paid before an episode's last step
+    for env in range(2):
+        starts = np.concatenate([[0], np.nonzero(ended[:, env])[0][:-1] + 1])
+        for start, end in zip(starts, np.nonzero(ended[:, env])[0]):
+            # the episode's summed reward, paid at its last step; float32 as any reward is
+            assert delayed[end, env] == pytest.approx(dense[start:end + 1, env].sum(dtype=np.float64), rel=1e-6, abs=1e-4)
+    raw = {(t, i): r for t, ep in enumerate(dense_episodes) for _, i, r, _ in ep}
+    for (t, i), raw_return in raw.items():
+        assert delayed[t, i] == np.float32(raw_return)
+    assert ended.sum() >= 4
+
+
+def test_a_truncated_episode_is_paid_at_its_truncation():
+    # Counter-v0: odd episodes terminate at t = 3, even ones are truncated at t = 5, reward 1 a step
+    rewards, terminated, truncated, _ = step_through("Counter-v0", "delayed", 8)
+    np.testing.assert_array_equal(rewards[:, 0], [0, 0, 0, 0, 5, 0, 0, 3])
+    assert truncated[4, 0] and not terminated[4, 0] and terminated[7, 0]
+
+
+def test_mountain_car_truncation_pays_minus_200_at_step_200():
+    rewards, terminated, truncated, episodes = step_through("MountainCar-v0", "delayed", 200)
+    assert truncated[199].all() and not terminated.any()  # random actions never reach the goal this early
+    assert (rewards[:199] == 0).all() and (rewards[199] == -200).all()
+    assert [r for _, _, r, _ in episodes[199]] == [-200.0, -200.0]
+
+
+def test_the_first_rollout_is_the_same_in_both_modes_but_the_learner_rewards_differ():
+    torch.manual_seed(0)
+    agent = ppo_baseline.Agent(8, 4)
+    rollouts = {}
+    for mode in ("dense", "delayed"):
+        envs = SameStepEnvs("LunarLander-v3", 1, mode)
+        rollouts[mode], _ = ppo_baseline.collect_rollout(envs, NumpyMLP(agent.actor), np.random.default_rng(1), envs.reset(seed=1), 512)
+        envs.close()
+    dense, delayed = rollouts["dense"], rollouts["delayed"]
+    assert dense["episodes"] == delayed["episodes"] and len(dense["episodes"]) >= 2
+    np.testing.assert_array_equal(dense["actions"], delayed["actions"])
+    assert not np.array_equal(dense["rewards"], delayed["rewards"])
+
+
+@pytest.mark.parametrize("script", ppo_scripts())
+def test_every_ppo_script_logs_the_same_raw_returns_in_both_modes_and_learns_from_different_rewards(script, tmp_path, capsys):
+    module = dict(zip(ppo_scripts(), script_modules()))[script]
+    weights = {}
+    for mode in ("dense", "delayed"):
+        code, err = run_in_process(module, ["--seed", "3", "--total-timesteps", "2048", "--update-epochs", "1", "--eval-interval", "0",
+                                            "--reward-mode", mode, "--save-model", "--runs-dir", str(tmp_path), "--run-name", mode,
+                                            "--progress-interval", "1e9"], capsys)
+        assert code == 0, err
+        weights[mode] = torch.load(tmp_path / mode / "agent.pt", weights_only=True)["state_dict"]
+    dense, delayed = read_episodes(str(tmp_path / "dense")), read_episodes(str(tmp_path / "delayed"))
+    assert len(dense["return"]) >= 2
+    np.testing.assert_array_equal(dense["return"], delayed["return"])  # the first rollout: raw returns unchanged
+    assert any(not torch.equal(weights["dense"][k], weights["delayed"][k]) for k in weights["dense"])  # the update saw other rewards
+
+
+def test_reward_mode_is_a_fixed_choice(capsys):
+    code, err = run_in_process(ppo_baseline, ["--reward-mode", "sparse"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "sparse" in err
+
+
+def test_the_default_teacher_follows_env_id_and_a_missing_one_says_how_to_train_it(capsys):
+    import ppo_prm
+
+    code, err = run_in_process(ppo_prm, ["--env-id", "CartPole-v1", "--total-timesteps", "64"], capsys)
+    assert code == 2
+    assert err.strip() == ("error: no teacher for CartPole-v1 (looked for teachers/CartPole-v1.pt): train one with "
+                           "`python train_teacher.py --env-id CartPole-v1 --save-path teachers/CartPole-v1.pt`")
+
+
+@pytest.mark.parametrize("env_id", ["MountainCar-v0", "Acrobot-v1"])
+def test_ppo_prm_finds_the_shipped_teacher_of_its_env(env_id, tmp_path, capsys):
+    import json
+
+    import ppo_prm
+
+    code, err = run_in_process(ppo_prm, ["--env-id", env_id, "--total-timesteps", "256", "--num-steps", "256", "--update-epochs", "1",
+                                         "--eval-interval", "0", "--runs-dir", str(tmp_path), "--run-name", "r"], capsys)
+    assert code == 0, err
+    with open(tmp_path / "r" / "summary.json") as f:
+        assert json.load(f)["args"]["teacher"].endswith(os.path.join("teachers", f"{env_id}.pt"))
+
+
+def test_teacher_presets_are_the_flags_defaults_and_an_explicit_flag_wins(capsys):
+    car = train_teacher.parse_with_preset(["--env-id", "MountainCar-v0"])
+    assert (car.total_timesteps, car.learning_rate, car.gamma, car.train_frequency, car.gradient_steps) == (120_000, 4e-3, 0.98, 16, 8)
+    assert train_teacher.parse_with_preset(["--env-id=Acrobot-v1"]).total_timesteps == 100_000
+    mine = train_teacher.parse_with_preset(["--env-id", "MountainCar-v0", "--learning-rate", "1e-3"])
+    assert mine.learning_rate == 1e-3 and mine.buffer_size == 10_000
+    lander = train_teacher.parse_with_preset([])
+    assert lander == train_teacher.Args() and lander.total_timesteps == 500_000  # the shipped teacher's settings, as they were
+    capsys.readouterr()
+    other = train_teacher.parse_with_preset(["--env-id", "Pendulum-v1"])
+    assert other.learning_rate == train_teacher.Args().learning_rate and "no tuned preset for Pendulum-v1" in capsys.readouterr().err
+    for env_id, preset in train_teacher.PRESETS.items():  # every preset names real flags
+        assert set(preset) <= set(vars(train_teacher.Args())), env_id
+
+
+def test_the_sparse_suite_plans_every_task_method_and_seed_with_its_own_teacher():
+    args = reproduce.resolve_suite(reproduce.Args(suite="sparse"))
+    runs = reproduce.plan_runs(args)
+    tasks = reproduce.SUITES["sparse"]
+    assert len(runs) == len(tasks) * len(args.methods) * 5 == len({r.name for r in runs})
+    assert (args.runs_dir, args.out_dir) == ("runs/sparse", "results/sparse")
+    for run in runs:
+        command = " ".join(run.command)
+        assert f"--env-id {run.task.env_id}" in command
+        assert ("--reward-mode delayed" in command) == (run.task.reward_mode == "delayed")
+        if reproduce.METHODS[run.method].uses_teacher:
+            assert f"--teacher teachers/{run.task.env_id}.pt" in command
+    delayed = [r for r in runs if r.task.reward_mode == "delayed"]
+    assert delayed and all(r.name.startswith("LunarLander-v3-delayed__") for r in delayed)
+
+
+def test_the_paper_suite_keeps_its_run_names_and_commands():
+    runs = reproduce.plan_runs(reproduce.resolve_suite(reproduce.Args()))
+    prm = next(r for r in runs if r.name == "prm__seed42")
+    assert prm.command == ["ppo_prm.py", "--score", "regret", "--seed", "42", "--total-timesteps", "200000", "--threads", "1",
+                           "--alpha", "1.0", "--teacher", "teachers/LunarLander-v3.pt", "--progress-interval", "30", *reproduce.EVAL_FLAGS]
+
+
+def test_a_tiny_sparse_suite_runs_and_reports_every_task(tmp_path):
+    args = reproduce.Args(suite="sparse", methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=1024, workers=2,
+                          runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=200)
+    rows = reproduce.main(args)
+    assert len(rows) == 3 * 2 * 2
+    report = (tmp_path / "out" / "report.md").read_text()
+    for task in reproduce.SUITES["sparse"]:
+        assert f"### {task.name}" in report
+    assert "missing run" not in report and (tmp_path / "out" / "curves.png").stat().st_size > 10_000
+    assert {r["task"] for r in rows} == {"MountainCar-v0", "Acrobot-v1", "LunarLander-v3-delayed"}
+
+
+def test_the_sparse_suite_refuses_a_teacher_flag(capsys):
+    code, err = run_in_process(reproduce, ["--suite", "sparse", "--teacher", "teachers/LunarLander-v3.pt"], capsys)
+    assert code == 2 and "--teacher is for the paper suite" in err
