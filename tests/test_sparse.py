@@ -12,7 +12,7 @@ import train_teacher
 from common.env import SameStepEnvs
 from common.metrics import read_episodes
 from common.networks import NumpyMLP
-from tests.helpers import ppo_scripts, run_in_process, script_modules, short_run  # noqa: F401  (registers Counter-v0)
+from tests.helpers import ppo_scripts, run_in_process, script_modules  # importing helpers registers Counter-v0
 
 
 def step_through(env_id: str, reward_mode: str, steps: int, seed: int = 3):
