@@ -11,6 +11,10 @@ with the result.
     python train_teacher.py --save-path teachers/LunarLander-v3.pt      # how the shipped teacher was made
     python train_teacher.py --env-id MountainCar-v0 --save-path teachers/MountainCar-v0.pt
     python train_teacher.py --evaluate teachers/LunarLander-v3.pt       # test a teacher file alone
+    python train_teacher.py --snapshot-steps 25000 50000 --save-path teachers/ladder/LunarLander-v3.pt  # a ladder of teachers
+
+--snapshot-steps saves the online network as it is at each listed step (not the best so far), tested like the final
+teacher, as {save_path stem}_step{N}.pt with its JSON: one run gives teachers of graded strength, each with its cost.
 """
 
 import copy
@@ -96,6 +100,8 @@ class Args:
     """episodes per validation"""
     test_episodes: int = 100
     """episodes of the final test (seeds disjoint from training and validation)"""
+    snapshot_steps: tuple[int, ...] = ()
+    """env steps at which the online network is saved and tested as a teacher of its own, beside --save-path"""
 
 
 # rl-zoo's tuned DQN hyperparameters (rl-baselines3-zoo, hyperparams/dqn.yml), as the defaults of these flags
@@ -168,6 +174,31 @@ def check_args(args: Args):
                 non_negative=("learning_starts", "progress_interval"), unit_interval=("gamma", "start_e", "end_e", "exploration_fraction"))
     if not all(isinstance(h, int) and h > 0 for h in args.hidden_sizes) or not args.hidden_sizes:
         raise UserError(f"--hidden-sizes must be positive whole numbers, not {args.hidden_sizes}")
+    if not all(0 < step <= args.total_timesteps for step in args.snapshot_steps) or len(set(args.snapshot_steps)) != len(args.snapshot_steps):
+        raise UserError(f"--snapshot-steps must be distinct steps in 1..{args.total_timesteps} (--total-timesteps), not {args.snapshot_steps}")
+
+
+def snapshot_path(save_path: str, step: int) -> str:
+    stem, ext = os.path.splitext(save_path)
+    return f"{stem}_step{step}{ext or '.pt'}"
+
+
+def test_and_save(path: str, q_network: QNetwork, args: Args, about: dict, spent: dict, **evaluation_notes) -> dict:
+    """Test q_network on --test-episodes disjoint-seed episodes, then save it with its meta (and a JSON beside it).
+
+    spent: the env steps taken before this test (train_env_steps, validation_env_steps, snapshot_test_env_steps);
+    the teacher's cost is those plus its own test's: every env step it took to make and know it.
+    """
+    returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.test_episodes, EVAL_SEED_OFFSET)
+    evaluation = {**summarize_returns(returns, args.env_id), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
+                  **evaluation_notes}
+    cost = dict(**spent, test_env_steps=int(lengths.sum()))
+    cost["env_steps"] = sum(cost.values())
+    meta = dict(about, total_timesteps=spent["train_env_steps"], evaluation=evaluation, cost=cost)
+    save_teacher(path, q_network, meta)
+    with open(os.path.splitext(path)[0] + ".json", "w") as f:
+        json.dump(meta, f, indent=2)
+    return meta
 
 
 def evaluate_file(path: str, episodes: int):
@@ -205,6 +236,8 @@ def main(args: Args):
     rng = np.random.default_rng(args.seed)
     best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
     validation_steps = 0  # env steps of the validation episodes: part of the teacher's cost
+    snapshot_test_steps, snapshots = 0, {}  # env steps of the snapshots' tests, and {step: path}
+    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=args.seed, **made_by)
 
     obs = envs.reset(seed=args.seed)
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
@@ -253,6 +286,17 @@ def main(args: Args):
                 writer.add_scalar("eval/mean_return", returns.mean(), global_step)
                 if returns.mean() > best["mean_return"]:
                     best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": global_step}
+            if global_step in args.snapshot_steps:  # the network as it is now, after this step's validation
+                for name, weight in q_network.state_dict().items():
+                    check_finite(f"weight ({name})", weight, global_step)
+                snapshots[global_step] = snapshot_path(save_path, global_step)
+                meta = test_and_save(snapshots[global_step], q_network, args, about,
+                                     dict(train_env_steps=global_step, validation_env_steps=validation_steps,
+                                          snapshot_test_env_steps=snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
+                snapshot_test_steps += meta["cost"]["test_env_steps"]
+                writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
+                print(f"snapshot at step {global_step} saved to {snapshots[global_step]}: test mean raw return "
+                      f"{meta['evaluation']['mean_return']:.1f}, solved rate {meta['evaluation']['solved_rate']}, cost {meta['cost']['env_steps']:,} env steps", flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
                 print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
@@ -265,19 +309,13 @@ def main(args: Args):
 
     train_seconds = time.time() - start_time
     q_network.load_state_dict(best["state_dict"])
-    returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.test_episodes, EVAL_SEED_OFFSET)
-    evaluation = {**summarize_returns(returns, args.env_id), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
-                  "chosen_at_step": best["global_step"], "validation_mean_return": best["mean_return"]}
-    # every env step the teacher cost: training, validation (choosing the best network) and its test
-    cost = dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps, test_env_steps=int(lengths.sum()),
-                env_steps=args.total_timesteps + validation_steps + int(lengths.sum()))
-    meta = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes),
-                total_timesteps=args.total_timesteps, seed=args.seed, evaluation=evaluation, cost=cost,
-                train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds), **made_by)
-    save_teacher(save_path, q_network, meta)
-    with open(os.path.splitext(save_path)[0] + ".json", "w") as f:
-        json.dump(meta, f, indent=2)
-    write_summary(run_dir, dict(args=vars(args), teacher=save_path, **meta))
+    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))
+    # every env step the teacher cost: training, validation (choosing the best network), the snapshots' tests and its own
+    meta = test_and_save(save_path, q_network, args, about, dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps,
+                                                                  snapshot_test_env_steps=snapshot_test_steps),
+                         chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
+    evaluation, cost = meta["evaluation"], meta["cost"]
+    write_summary(run_dir, dict(args=vars(args), teacher=save_path, snapshots=snapshots, **meta))
     print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
           f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
           f"cost {cost['env_steps']:,} env steps in all")

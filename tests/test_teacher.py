@@ -97,3 +97,50 @@ def test_shipped_teacher_fits_lunar_lander_and_its_greedy_actions_are_stable():
     assert os.path.getsize(SHIPPED) < 1_000_000
     actions = q_network(fixed_states()).argmax(-1).tolist()
     assert actions == SHIPPED_GREEDY_ACTIONS
+
+
+def train_small_teacher(tmp_path, name, total, *extra):
+    """A CartPole DQN of a few hundred steps with a constant epsilon, so nothing in training depends on --total-timesteps."""
+    import json
+
+    import train_teacher
+
+    args = train_teacher.parse_with_preset(["--env-id", "CartPole-v1", "--total-timesteps", str(total), "--learning-starts", "100",
+                                            "--train-frequency", "4", "--gradient-steps", "1", "--target-network-frequency", "50",
+                                            "--start-e", "0.3", "--end-e", "0.3", "--eval-interval", "400", "--eval-episodes", "2",
+                                            "--test-episodes", "3", "--runs-dir", str(tmp_path / "runs"), "--run-name", name,
+                                            "--save-path", str(tmp_path / name / "teacher.pt"), *extra])
+    train_teacher.main(args)
+    with open(tmp_path / name / "teacher.json") as f:
+        return json.load(f)
+
+
+def test_a_snapshot_is_the_network_at_its_step_with_the_cost_spent_up_to_it(tmp_path):
+    full = train_small_teacher(tmp_path, "full", 800, "--snapshot-steps", "400", "800")
+    short = train_small_teacher(tmp_path, "short", 400)  # stops at 400 and validates only there: its teacher is the step-400 network
+    snapshot, snapshot_meta = load_teacher(str(tmp_path / "full" / "teacher_step400.pt"))
+    stopped, stopped_meta = load_teacher(str(tmp_path / "short" / "teacher.pt"))
+    assert all(torch.equal(a, b) for a, b in zip(snapshot.state_dict().values(), stopped.state_dict().values()))
+    # the same network, the same validation and test episodes: the same cost, counted the same way
+    assert snapshot_meta["cost"] == stopped_meta["cost"] and snapshot_meta["evaluation"]["mean_return"] == stopped_meta["evaluation"]["mean_return"]
+    assert snapshot_meta["cost"]["train_env_steps"] == 400 and snapshot_meta["total_timesteps"] == 400
+    # later ones add the earlier snapshots' tests
+    last = load_teacher(str(tmp_path / "full" / "teacher_step800.pt"))[1]["cost"]
+    assert last["snapshot_test_env_steps"] == snapshot_meta["cost"]["test_env_steps"]
+    assert last["env_steps"] == 800 + last["validation_env_steps"] + last["snapshot_test_env_steps"] + last["test_env_steps"]
+    assert full["cost"]["snapshot_test_env_steps"] == snapshot_meta["cost"]["test_env_steps"] + last["test_env_steps"]
+    assert full["cost"]["validation_env_steps"] == last["validation_env_steps"] > snapshot_meta["cost"]["validation_env_steps"]
+    # validated often, the run's best network so far is not its step-400 one, and the snapshot still is that one
+    often = train_small_teacher(tmp_path, "often", 400, "--snapshot-steps", "400", "--eval-interval", "100")
+    assert often["evaluation"]["chosen_at_step"] != 400
+    often_snapshot = load_teacher(str(tmp_path / "often" / "teacher_step400.pt"))[0]
+    assert all(torch.equal(a, b) for a, b in zip(often_snapshot.state_dict().values(), stopped.state_dict().values()))
+
+
+@pytest.mark.parametrize("steps", [["0"], ["900"], ["400", "400"]])
+def test_snapshot_steps_outside_the_run_are_refused(steps, capsys):
+    import train_teacher
+    from tests.helpers import run_in_process
+
+    code, err = run_in_process(train_teacher, ["--total-timesteps", "800", "--snapshot-steps", *steps], capsys)
+    assert code == 2 and "--snapshot-steps must be distinct steps in 1..800" in err
