@@ -767,6 +767,8 @@ def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dic
             if task.name in teachers:
                 ax.axhline(teachers[task.name]["mean"], color="black", linestyle=":", label="teacher's test return")
             ax.set_xlabel("environment steps (student's training)")
+            ax.set_xlim(0, args.total_timesteps * 1.02)
+            ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
             ax.grid(alpha=0.3)
         alone.set_title(f"{task.name}: the student alone")
         alone.set_ylabel(f"raw return ({EVAL_EPISODES}-episode evaluations)")
@@ -857,7 +859,8 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                          f"| {rs[0]['env_steps_with_teacher']:,} |")
         if "prm" in finals:
             others = [m for m in finals if m != "prm"]
-            lines += ["", "PRM against each: " + "; ".join(f"P(PRM > {m}) = {versus('prm', m)}" for m in others) + "."]
+            lines += ["", "PRM against each, on the student-alone final return: "
+                      + "; ".join(f"P(PRM > {METHODS[m].label}) = {versus('prm', m)}" for m in others) + "."]
     plot_suite(tasks, methods, finished, args, teachers, os.path.join(args.out_dir, "curves.png"))
     lines += ["", "## Curves", "", "![curves](curves.png)"]
     report = os.path.join(args.out_dir, "report.md")
