@@ -510,6 +510,32 @@ def fmt_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, un
     return f"{prefix}{values.mean():.0f}{unit}{spread} ({solved}/{len(rows)} solved)"
 
 
+def first_read_out_note(rows: list) -> str:
+    """The student-alone time to solve cannot be read before EVAL_WINDOW evaluations: a run solved there may have solved
+    earlier, so its value is an upper bound, said beside the mean."""
+    earliest = EVAL_WINDOW * EVAL_INTERVAL
+    at_floor = sum(r["eval_solved"] and r["eval_steps_to_solve"] <= earliest for r in rows)
+    return f"; {at_floor} at the first possible read-out ({earliest / 1000:.0f}k), an upper bound" if at_floor else ""
+
+
+def wall_time_line(grid_seconds: float | None, finished: list, args: Args) -> str:
+    if grid_seconds is not None:
+        return f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers"
+    starts, ends = [], []
+    for run in finished:  # each run's summary.json is written as it ends and records its seconds
+        path = os.path.join(run.folder(args.runs_dir), SUMMARY_FILE)
+        with open(path) as f:
+            seconds = json.load(f).get("seconds")
+        if seconds is not None:
+            ends.append(os.path.getmtime(path))
+            starts.append(ends[-1] - seconds)
+    if not ends:
+        return "- wall time: not measured by this command (report written from finished runs)"
+    return (f"- wall time: not measured by this command (report written from finished runs); the runs span "
+            f"{(max(ends) - min(starts)) / 60:.1f} min from the first one's start to the last one's end (from their files, "
+            "without process start-up)")
+
+
 def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "", solved_key: str = "solved") -> str:
     return ", ".join(("" if r[solved_key] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
 
@@ -610,7 +636,7 @@ def student_alone_section(methods: list, by_method: dict, finished: list, args: 
         rs = by_method[m]
         iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
         lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
-                     f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                     f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')}{first_read_out_note(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
                      f"| {versus(m, 'ppo')} | {versus(m, 'prm')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
                      f"| {np.mean([r['eval_env_steps'] for r in rs]):,.0f} |")
     plot_student_alone(evaluated, finished, args, os.path.join(args.out_dir, "student_alone.png"))
@@ -648,8 +674,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
         f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
         f"- grid: {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
         f"{args.total_timesteps:,} env steps a run" + (f", alpha = {args.alpha}, teacher `{repo_relative(args.teacher)}`" if teacher_steps else ""),
-        f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
-        else "- wall time: not measured by this command (report written from finished runs)",
+        wall_time_line(grid_seconds, finished, args),
         "- every return below is the raw environment return; shaped returns are never reported as scores",
         "- ± is the sample standard deviation over seeds (ddof=1)",
         "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
@@ -802,8 +827,7 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
         f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
         f"- grid: {len(tasks)} tasks x {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
         f"{args.total_timesteps:,} env steps a run for every task and method" + (f", alpha = {args.alpha}" if uses_teacher else ""),
-        f"- wall time of the runs made by this command: {grid_seconds / 60:.1f} min with {args.workers} workers" if grid_seconds is not None
-        else "- wall time: not measured by this command (report written from finished runs)",
+        wall_time_line(grid_seconds, finished, args),
         "- every return below is the raw environment return, whatever reward the learner saw; shaped or delayed rewards are never scores",
         "- ± is the sample standard deviation over seeds (ddof=1); `>` marks a time to solve censored at the run's steps (a lower bound)",
         "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
@@ -853,7 +877,7 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
             rs = by_method[m]
             iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
             lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
-                         f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                         f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')}{first_read_out_note(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
                          f"| {versus(m, 'ppo')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
                          f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
                          f"| {rs[0]['env_steps_with_teacher']:,} |")

@@ -164,6 +164,18 @@ def test_a_tiny_sparse_suite_runs_and_reports_every_task(tmp_path):
         assert f"### {task.name}" in report
     assert "missing run" not in report and (tmp_path / "out" / "curves.png").stat().st_size > 10_000
     assert {r["task"] for r in rows} == {"MountainCar-v0", "Acrobot-v1", "LunarLander-v3-delayed"}
+    assert "wall time of the runs made by this command" in report
+    args.report_only = True  # from the finished runs alone: the wall time is read off their files, and said to be
+    reproduce.main(args)
+    assert "the runs span" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_time_to_solve_at_the_first_possible_read_out_is_marked_an_upper_bound():
+    earliest = reproduce.EVAL_WINDOW * reproduce.EVAL_INTERVAL
+    rows = [dict(eval_solved=True, eval_steps_to_solve=earliest), dict(eval_solved=True, eval_steps_to_solve=earliest + 10_240),
+            dict(eval_solved=False, eval_steps_to_solve=200_704)]
+    assert reproduce.first_read_out_note(rows) == f"; 1 at the first possible read-out ({earliest / 1000:.0f}k), an upper bound"
+    assert reproduce.first_read_out_note(rows[1:]) == ""
 
 
 def test_the_sparse_suite_refuses_a_teacher_flag(capsys):
