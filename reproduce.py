@@ -644,10 +644,38 @@ def student_alone_section(methods: list, by_method: dict, finished: list, args: 
     return lines
 
 
+def write_runs_csv(rows: list, args: Args):
+    with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["task", "method"])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def header_lines(title: str, grid: str, raw_note: str, std_note: str, rows: list, runs: list, finished: list, args: Args,
+                 grid_seconds: float | None, made: dict) -> list:
+    """A report's opening: what made it, when, how long, on what; then every run that is missing and why."""
+    lines = [
+        f"# {title}",
+        "",
+        f"- command: `{made['command']}`",
+        f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
+        f"- grid: {grid}",
+        wall_time_line(grid_seconds, finished, args),
+        f"- every return below is the raw environment return{raw_note}",
+        f"- ± is the sample standard deviation over seeds (ddof=1){std_note}",
+        "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
+        "- on CPU(s): " + ", ".join(sorted({f"{r['cpu']}" for r in rows})) + " (runs are bitwise reproducible on one CPU model, "
+        "not across models: float kernels differ)",
+    ]
+    for run in (r for r in runs if r not in finished):
+        log = os.path.join(run.folder(args.runs_dir), "log.txt")
+        lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
+    return lines
+
+
 def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
     os.makedirs(args.out_dir, exist_ok=True)
     finished = [r for r in runs if is_finished(r, args.runs_dir)]
-    unfinished = [r for r in runs if r not in finished]
     teacher_steps, teacher_cost_note = 0, ""
     if any(METHODS[r.method].uses_teacher for r in finished):
         teacher_meta = load_teacher(args.teacher)[1]
@@ -660,30 +688,14 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
             teacher_cost_note = (f"the teacher's {teacher_steps:,} training steps only; this teacher file does not record its validation "
                                  "and test steps, so the cost is a lower bound")
     rows = [run_metrics(r, args, teacher_steps) for r in finished]
-    with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])
-        writer.writeheader()
-        writer.writerows(rows)
+    write_runs_csv(rows, args)
 
     methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
     by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
-    lines = [
-        "# StepScorer reproduction report",
-        "",
-        f"- command: `{made['command']}`",
-        f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
-        f"- grid: {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
-        f"{args.total_timesteps:,} env steps a run" + (f", alpha = {args.alpha}, teacher `{repo_relative(args.teacher)}`" if teacher_steps else ""),
-        wall_time_line(grid_seconds, finished, args),
-        "- every return below is the raw environment return; shaped returns are never reported as scores",
-        "- ± is the sample standard deviation over seeds (ddof=1)",
-        "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
-        "- on CPU(s): " + ", ".join(sorted({f"{r['cpu']}" for r in rows})) + " (runs are bitwise reproducible on one CPU model, "
-        "not across models: float kernels differ)",
-    ]
-    for run in unfinished:
-        log = os.path.join(run.folder(args.runs_dir), "log.txt")
-        lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
+    grid = (f"{len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), {args.total_timesteps:,} env "
+            "steps a run" + (f", alpha = {args.alpha}, teacher `{repo_relative(args.teacher)}`" if teacher_steps else ""))
+    lines = header_lines("StepScorer reproduction report", grid, "; shaped returns are never reported as scores", "", rows, runs,
+                         finished, args, grid_seconds, made)
     lines += [
         "",
         f"## Tables 1 and 2: ours beside the paper's claims (mean ± sample std over {len(args.seeds)} seeds)",
@@ -811,31 +823,16 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
     os.makedirs(args.out_dir, exist_ok=True)
     tasks = list(SUITES[args.suite])
     finished = [r for r in runs if is_finished(r, args.runs_dir)]
-    unfinished = [r for r in runs if r not in finished]
     uses_teacher = any(METHODS[m].uses_teacher for m in args.methods)
     teachers = {task.name: teacher_info(task, args) for task in tasks} if uses_teacher else {}
     rows = [run_metrics(r, args, teachers[r.task.name]["cost"] if teachers else 0) for r in finished]
-    with open(os.path.join(args.out_dir, "runs.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["task", "method"])
-        writer.writeheader()
-        writer.writerows(rows)
+    write_runs_csv(rows, args)
     methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
-    lines = [
-        f"# StepScorer: the {args.suite} suite",
-        "",
-        f"- command: `{made['command']}`",
-        f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
-        f"- grid: {len(tasks)} tasks x {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
-        f"{args.total_timesteps:,} env steps a run for every task and method" + (f", alpha = {args.alpha}" if uses_teacher else ""),
-        wall_time_line(grid_seconds, finished, args),
-        "- every return below is the raw environment return, whatever reward the learner saw; shaped or delayed rewards are never scores",
-        "- ± is the sample standard deviation over seeds (ddof=1); `>` marks a time to solve censored at the run's steps (a lower bound)",
-        "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
-        "- on CPU(s): " + ", ".join(sorted({f"{r['cpu']}" for r in rows})) + " (bitwise reproducible on one CPU model, not across models)",
-    ]
-    for run in unfinished:
-        log = os.path.join(run.folder(args.runs_dir), "log.txt")
-        lines.append(f"- **missing run** {run.name}: " + (f"failed, log `{log}`" if os.path.exists(log) else "not run"))
+    grid = (f"{len(tasks)} tasks x {len(args.methods)} methods x {len(args.seeds)} seeds ({', '.join(map(str, args.seeds))}), "
+            f"{args.total_timesteps:,} env steps a run for every task and method" + (f", alpha = {args.alpha}" if uses_teacher else ""))
+    lines = header_lines(f"StepScorer: the {args.suite} suite", grid, ", whatever reward the learner saw; shaped or delayed rewards "
+                         "are never scores", "; `>` marks a time to solve censored at the run's steps (a lower bound)", rows, runs,
+                         finished, args, grid_seconds, made)
     lines += ["", "## The tasks and their teachers", "",
               "Each teacher was trained by `train_teacher.py` (DQN) and tested greedily on its own disjoint-seed episodes. "
               "Its cost counts every env step it took: training, validation and test.", "",
