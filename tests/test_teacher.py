@@ -1,5 +1,6 @@
 """The teacher file format: round trip, clear refusals, and the shipped teacher."""
 
+import glob
 import os
 
 import numpy as np
@@ -144,3 +145,16 @@ def test_snapshot_steps_outside_the_run_are_refused(steps, capsys):
 
     code, err = run_in_process(train_teacher, ["--total-timesteps", "800", "--snapshot-steps", *steps], capsys)
     assert code == 2 and "--snapshot-steps must be distinct steps in 1..800" in err
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(ROOT, "teachers", "**", "*.pt"), recursive=True)))
+def test_every_shipped_teacher_loads_matches_its_json_and_counts_its_cost(path):
+    import json
+
+    q_network, meta = load_teacher(path)
+    with open(os.path.splitext(path)[0] + ".json") as f:
+        assert json.load(f)["evaluation"] == meta["evaluation"]
+    assert meta["evaluation"]["episodes"] == 100 and meta["cost"]["train_env_steps"] == meta["total_timesteps"]
+    cost = meta["cost"]
+    assert cost["env_steps"] == sum(v for k, v in cost.items() if k != "env_steps")
+    assert os.path.getsize(path) < 400_000
