@@ -510,6 +510,19 @@ def fmt_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, un
     return f"{prefix}{values.mean():.0f}{unit}{spread} ({solved}/{len(rows)} solved)"
 
 
+def versus(finals: dict, method: str, other: str, resamples: int) -> str:
+    """P(method > other) [95% CI] and the exact p on the final returns in finals ({method: array}); '–' where it does not apply."""
+    if other not in finals or method == other:
+        return "–"
+    poi, (low, high) = probability_of_improvement(finals[method], finals[other], resamples)
+    return f"{poi:.2f} {fmt_ci(low, high)}, p = {mann_whitney_exact_p(finals[method], finals[other]):.3f}"
+
+
+def fmt_eval_solve(rows: list) -> str:
+    """The student-alone env steps to solve, censored both ways: '>' after the run's steps, an upper bound at the first read-out."""
+    return fmt_solve(rows, "eval_steps_to_solve", 1000, "k", "eval_solved") + first_read_out_note(rows)
+
+
 def first_read_out_note(rows: list) -> str:
     """The student-alone time to solve cannot be read before EVAL_WINDOW evaluations: a run solved there may have solved
     earlier, so its value is an upper bound, said beside the mean."""
@@ -559,6 +572,18 @@ def pyplot():
     return plt
 
 
+def by_step_curve(episodes: dict, args: Args, grid: np.ndarray, ma: np.ndarray) -> np.ndarray:
+    """A run's moving average ma (ma[k] ends at episode k + window) sampled at the env steps of grid (NaN before it starts)."""
+    return np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan)
+
+
+def plot_student_alone_band(ax, method_runs: list, method: str, args: Args):
+    """Mean ± sample std over the runs of their student-only evaluation returns, by env steps."""
+    curves = [c for c in (read_evaluations(run.folder(args.runs_dir)) for run in method_runs) if c]
+    if curves and len({tuple(c) for c in curves}) == 1:  # the same evaluation steps in every run
+        plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+
+
 def plot_curves(methods: list, runs: list, args: Args, path: str):
     plt = pyplot()
     fig, (by_episode, by_step) = plt.subplots(1, 2, figsize=(13, 4.8))
@@ -570,7 +595,7 @@ def plot_curves(methods: list, runs: list, args: Args, path: str):
             ma = moving_average(episodes["return"], args.window)  # ma[k] ends at episode k + window
             by_episode_curves.append(ma)
             if len(ma):
-                by_step_curves.append(np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan))
+                by_step_curves.append(by_step_curve(episodes, args, grid, ma))
         n = min((len(c) for c in by_episode_curves), default=0)  # by episode: up to the shortest run
         if n:
             plot_band(by_episode, np.arange(n) + args.window, [c[:n] for c in by_episode_curves], method)
@@ -594,10 +619,7 @@ def plot_student_alone(methods: list, runs: list, args: Args, path: str):
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for method in methods:
-        curves = [read_evaluations(run.folder(args.runs_dir)) for run in runs if run.method == method]
-        curves = [c for c in curves if c]
-        if curves and len({tuple(c) for c in curves}) == 1:  # the same evaluation steps in every run
-            plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+        plot_student_alone_band(ax, [run for run in runs if run.method == method], method, args)
     ax.axhline(args.threshold, color="teal", linestyle="--", label=f"solved ({args.threshold:g})")
     ax.set_xlabel("environment steps (student's training)")
     ax.set_ylabel(f"raw return of the student alone ({EVAL_EPISODES} episodes an evaluation)")
@@ -625,19 +647,12 @@ def student_alone_section(methods: list, by_method: dict, finished: list, args: 
              "| rank | method | final return, student alone | env steps to solve, student alone | IQM [95% CI] "
              "| P(> PPO) [95% CI], exact p | P(> PRM) [95% CI], exact p | per seed | evaluation env steps a run |",
              "|---|---|---|---|---|---|---|---|---|"]
-
-    def versus(m, other):
-        if other not in finals or m == other:
-            return "–"
-        poi, (low, high) = probability_of_improvement(finals[m], finals[other], args.bootstrap_resamples)
-        return f"{poi:.2f} {fmt_ci(low, high)}, p = {mann_whitney_exact_p(finals[m], finals[other]):.3f}"
-
     for rank, m in enumerate(sorted(evaluated, key=lambda m: -finals[m].mean()), 1):
         rs = by_method[m]
         iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
         lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
-                     f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')}{first_read_out_note(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
-                     f"| {versus(m, 'ppo')} | {versus(m, 'prm')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                     f"| {fmt_eval_solve(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                     f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {versus(finals, m, 'prm', args.bootstrap_resamples)} | {', '.join(f'{x:.1f}' for x in finals[m])} "
                      f"| {np.mean([r['eval_env_steps'] for r in rs]):,.0f} |")
     plot_student_alone(evaluated, finished, args, os.path.join(args.out_dir, "student_alone.png"))
     lines += ["", "![student alone](student_alone.png)"]
@@ -787,15 +802,13 @@ def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dic
         alone, training = axes[0, column], axes[1, column]
         for method in methods:
             task_runs = [r for r in runs if r.method == method and r.task == task]
-            curves = [c for c in (read_evaluations(r.folder(args.runs_dir)) for r in task_runs) if c]
-            if curves and len({tuple(c) for c in curves}) == 1:
-                plot_band(alone, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+            plot_student_alone_band(alone, task_runs, method, args)
             by_step = []
             for run in task_runs:
                 episodes = read_episodes(run.folder(args.runs_dir))
                 ma = moving_average(episodes["return"], args.window)
                 if len(ma):
-                    by_step.append(np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan))
+                    by_step.append(by_step_curve(episodes, args, grid, ma))
             if by_step:
                 plot_band(training, grid, by_step, method)
         threshold = task_threshold(task, args)
@@ -863,25 +876,18 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                   "| rank | method | final return, student alone | env steps to solve, student alone | IQM [95% CI] "
                   "| P(> PPO) [95% CI], exact p | per seed | training return (last 100) | env steps with the teacher |",
                   "|---|---|---|---|---|---|---|---|---|"]
-
-        def versus(m, other):
-            if other not in finals or m == other:
-                return "–"
-            poi, (low, high) = probability_of_improvement(finals[m], finals[other], args.bootstrap_resamples)
-            return f"{poi:.2f} {fmt_ci(low, high)}, p = {mann_whitney_exact_p(finals[m], finals[other]):.3f}"
-
         for rank, m in enumerate(sorted(by_method, key=lambda m: -np.nanmean(finals[m])), 1):
             rs = by_method[m]
             iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
             lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
-                         f"| {fmt_solve(rs, 'eval_steps_to_solve', 1000, 'k', 'eval_solved')}{first_read_out_note(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
-                         f"| {versus(m, 'ppo')} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                         f"| {fmt_eval_solve(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
+                         f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {', '.join(f'{x:.1f}' for x in finals[m])} "
                          f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
                          f"| {rs[0]['env_steps_with_teacher']:,} |")
         if "prm" in finals:
             others = [m for m in finals if m != "prm"]
             lines += ["", "PRM against each, on the student-alone final return: "
-                      + "; ".join(f"P(PRM > {METHODS[m].label}) = {versus('prm', m)}" for m in others) + "."]
+                      + "; ".join(f"P(PRM > {METHODS[m].label}) = {versus(finals, 'prm', m, args.bootstrap_resamples)}" for m in others) + "."]
     plot_suite(tasks, methods, finished, args, teachers, os.path.join(args.out_dir, "curves.png"))
     lines += ["", "## Curves", "", "![curves](curves.png)"]
     report = os.path.join(args.out_dir, "report.md")

@@ -177,6 +177,11 @@ def check_args(args: Args):
         raise UserError(f"--snapshot-steps must be distinct steps in 1..{args.total_timesteps} (--total-timesteps), not {args.snapshot_steps}")
 
 
+def check_weights(q_network: QNetwork, global_step: int):
+    for name, weight in q_network.state_dict().items():
+        check_finite(f"weight ({name})", weight, global_step)
+
+
 def snapshot_path(save_path: str, step: int) -> str:
     stem, ext = os.path.splitext(save_path)
     return f"{stem}_step{step}{ext or '.pt'}"
@@ -279,16 +284,14 @@ def main(args: Args):
                 target_network.load_state_dict(q_network.state_dict())
 
             if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
-                for name, weight in q_network.state_dict().items():
-                    check_finite(f"weight ({name})", weight, global_step)
+                check_weights(q_network, global_step)
                 returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.eval_episodes, VALIDATION_SEED_OFFSET)
                 validation_steps += int(lengths.sum())
                 writer.add_scalar("eval/mean_return", returns.mean(), global_step)
                 if returns.mean() > best["mean_return"]:
                     best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": global_step}
             if global_step in args.snapshot_steps:  # the network as it is now, after this step's validation
-                for name, weight in q_network.state_dict().items():
-                    check_finite(f"weight ({name})", weight, global_step)
+                check_weights(q_network, global_step)
                 snapshots[global_step] = snapshot_path(save_path, global_step)
                 meta = test_and_save(snapshots[global_step], q_network, args, about,
                                      dict(train_env_steps=global_step, validation_env_steps=validation_steps,
