@@ -221,6 +221,9 @@ def main(args: Args):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    # Adam's moments of dead ReLU units decay through subnormal floats, which this CPU computes ~5x slower (the
+    # fused Adam step went from 60 to 340 us): flush them to zero while training (undone below, it is process-wide)
+    torch.set_flush_denormal(True)
     envs = SameStepEnvs(args.env_id, 1)
     obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
 
@@ -306,6 +309,7 @@ def main(args: Args):
                       f"| episodes {len(episode_log.returns):>5} | mean raw return (last 100) {episode_log.recent_mean():8.1f} "
                       f"| best validation {best['mean_return']:7.1f} at {best['global_step']}", flush=True)
     finally:  # a stopped run keeps what it logged
+        torch.set_flush_denormal(False)
         writer.close()
         episode_log.close()
         envs.close()
