@@ -21,7 +21,7 @@ import torch  # noqa: E402
 import ppo_baseline  # noqa: E402
 import train_teacher  # noqa: E402
 from common.checkpoint import provenance  # noqa: E402
-from common.cli import check_flags, parse_args, run_command  # noqa: E402
+from common.cli import UserError, check_flags, parse_args, run_command  # noqa: E402
 from common.metrics import EpisodeLog, new_run_dir, write_summary  # noqa: E402
 
 
@@ -41,6 +41,9 @@ class Args:
     """the run folder's name; default {env_id}__sb3_{algo}__{seed}__{unix time}"""
     threads: int = 1
     """torch threads of this process"""
+    validation: bool = False
+    """dqn only: validate as train_teacher.py does (its --eval-episodes greedy episodes every --eval-interval env steps),
+    with SB3's EvalCallback, so the two do the same work"""
 
 
 def make_model(args: Args, env):
@@ -69,8 +72,14 @@ def main(args: Args):
     env = Monitor(gym.make(args.env_id), os.path.join(run_dir, "monitor.csv"))
     model, ours = make_model(args, env)
     total = args.total_timesteps or ours.total_timesteps
+    callback = None
+    if args.validation:
+        from stable_baselines3.common.callbacks import EvalCallback
+
+        callback = EvalCallback(Monitor(gym.make(args.env_id)), n_eval_episodes=ours.eval_episodes, eval_freq=ours.eval_interval,
+                                deterministic=True, verbose=0)
     start = time.time()
-    model.learn(total_timesteps=total)
+    model.learn(total_timesteps=total, callback=callback)
     seconds = time.time() - start
     env.close()
 
@@ -87,6 +96,8 @@ def main(args: Args):
 
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "threads"))
+    if args.validation and args.algo != "dqn":
+        raise UserError("--validation is for --algo dqn (the PPO runs of the speed benchmark evaluate nothing)")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ same run on the same config. Each run is a fresh process with one torch thread; 
 over the learning loop's time (as SB3 counts its fps), peak memory is the process's maximum RSS.
 
     python benchmarks/speed.py --suite ppo     # SB3 PPO vs ppo_baseline.py vs ppo_prm.py (paper config)
-    python benchmarks/speed.py --suite dqn     # SB3 DQN vs train_teacher.py (teacher config)
+    python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
 """
 
 import json
@@ -33,7 +33,10 @@ SUITES = {
                 ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret", *NO_EVAL]),
                 ("ppo_kickstart.py", ["ppo_kickstart.py", *NO_EVAL]),
                 ("ppo_jsrl.py", ["ppo_jsrl.py", *NO_EVAL])],
-    "dqn": [("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
+    # train_teacher.py validates as it trains (10 greedy episodes every 10k steps, to keep the best network); the peer
+    # does the same with SB3's EvalCallback, and plain SB3 DQN (no validation) is measured beside them
+    "dqn": [("SB3 DQN + validation", ["benchmarks/sb3_peers.py", "--algo", "dqn", "--validation"]),
+            ("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
             ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"])],
 }
 
@@ -102,6 +105,10 @@ def main(args: Args):
         lines += ["", f"PRM's cost: with alpha 0 (same trajectory as the baseline) ppo_prm.py runs at {prm:.1%} of "
                   "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too. "
                   f"Timed inside the runs, computing the score took {min(shares):.1%} to {max(shares):.1%} of a ppo_prm.py run's time."]
+    if args.suite == "dqn":
+        ratios = within_repeat_ratios(results, "train_teacher.py", "SB3 DQN")
+        lines += ["", f"train_teacher.py (with its validation) against SB3 DQN without any: {statistics.median(ratios):.2f}x "
+                  f"(per repeat {', '.join(f'{x:.2f}' for x in ratios)})."]
     text = "\n".join(lines)
     print("\n" + text)
     if args.out:
