@@ -89,7 +89,16 @@ SUITES = {
         Task("LunarLander-v3", "delayed", why="delayed: the episode's summed reward paid at its last step, 0 before"),
     ),
 }
-SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl")}
+SUITES["teacher"] = SUITES["paper"]
+SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl"),
+                 "teacher": ("ppo", "prm", "pbrs", "kickstart", "jsrl")}
+# The teacher study (LunarLander): rungs of teachers/ladder (one DQN run's snapshots, tested; bad, weak, near the paper's
+# 75% solved rate) beside the shipped teacher, every teacher-using method with each; PRM's alpha swept with the shipped
+# teacher and with the weak rung; PPO alone for --matched-budget-steps, read off at each teacher's cost + the student's steps.
+LADDER_RUNGS = (10_000, 100_000, 300_000)
+WEAK_RUNG = 100_000
+ALPHAS = (0.1, 0.3, 1.0, 3.0, 10.0)
+WEAK_ALPHAS = (0.3, 1.0, 3.0)
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
 EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
 EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
@@ -98,8 +107,9 @@ EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving 
 
 @dataclass
 class Args:
-    suite: Literal["paper", "sparse"] = "paper"
-    """the study: paper (Tables 1-2 on LunarLander) or sparse (MountainCar, Acrobot and LunarLander with a delayed reward)"""
+    suite: Literal["paper", "sparse", "teacher"] = "paper"
+    """the study: paper (Tables 1-2 on LunarLander), sparse (MountainCar, Acrobot and LunarLander with a delayed reward) or
+    teacher (LunarLander: teachers of graded strength, alpha swept, PPO alone at matched budgets)"""
     methods: tuple[str, ...] | None = None
     """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra);
     default: the suite's (paper: all but sb3-ppo; sparse: ppo prm pbrs kickstart jsrl)"""
@@ -108,14 +118,14 @@ class Args:
     total_timesteps: int = 200_000
     """environment steps of each run"""
     alpha: float = 1.0
-    """weight of the teacher's score (prm, prm+physics, pbrs)"""
+    """weight of the teacher's score (prm, prm+physics, pbrs); the teacher suite's alpha sweep sets its own"""
     teacher: str | None = None
     """teacher file for the methods that use one (paper suite only); default teachers/{env_id}.pt of each task"""
     workers: int = os.cpu_count() or 1
     """runs at a time on this machine (one torch thread each)"""
     runs_dir: str | None = None
     """where the runs' folders go (a run whose folder holds a finished run of the same command is not rerun); default
-    runs/reproduce (paper suite) or runs/{suite}"""
+    runs/reproduce (paper and teacher suites: the teacher study's cells that are paper-grid runs are those runs) or runs/{suite}"""
     out_dir: str | None = None
     """where the report goes: report.md, runs.csv, figures; default results (paper suite) or results/{suite}"""
     window: int = 100
@@ -126,6 +136,8 @@ class Args:
     """do not run anything; write the report from the finished runs"""
     ray: str | None = None
     """address of an existing Ray cluster to run the grid on (needs `pip install -e .[ray]`), e.g. 127.0.0.1:6379"""
+    matched_budget_steps: int = 1_000_000
+    """teacher suite: env steps of the PPO-alone runs read off at each teacher's budget (its cost + the student's steps)"""
     bootstrap_resamples: int = 20_000
     """resamples of the stratified bootstrap for the confidence intervals"""
 
@@ -137,6 +149,9 @@ class Run:
     name: str
     command: list
     task: Task = SUITES["paper"][0]
+    teacher: str | None = None  # the teacher file of a teacher-using method (repo-relative)
+    alpha: float | None = None  # ppo_prm.py's --alpha
+    total_timesteps: int | None = None
 
     def folder(self, runs_dir):
         return os.path.join(runs_dir, self.name)
@@ -153,9 +168,9 @@ def resolve_suite(args: Args) -> Args:
     if args.methods is None:
         args.methods = SUITE_METHODS[args.suite]
     if args.runs_dir is None:
-        args.runs_dir = "runs/reproduce" if args.suite == "paper" else f"runs/{args.suite}"
+        args.runs_dir = "runs/reproduce" if args.suite in ("paper", "teacher") else f"runs/{args.suite}"
     if args.out_dir is None:
-        args.out_dir = "results" if args.suite == "paper" else f"results/{args.suite}"
+        args.out_dir = {"paper": "results", "teacher": "results/teacher_study"}.get(args.suite, f"results/{args.suite}")
     if args.suite == "paper":
         args.teacher = args.teacher or default_teacher(SUITES["paper"][0].env_id)
         args.threshold = env_threshold(SUITES["paper"][0].env_id) if args.threshold is None else args.threshold
@@ -179,23 +194,71 @@ def task_threshold(task: Task, args: Args) -> float:
     return args.threshold if args.threshold is not None else env_threshold(task.env_id)
 
 
+def make_run(method: str, seed: int, name: str, task: Task, steps: int, task_flags: list, teacher: str | None, alpha: float) -> Run:
+    spec = METHODS[method]
+    command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(steps), "--threads", "1", *task_flags]
+    teacher = repo_relative(teacher) if spec.uses_teacher else None
+    alpha = alpha if spec.uses_teacher and spec.command[0] == "ppo_prm.py" else None
+    if spec.uses_teacher:
+        command += ([] if alpha is None else ["--alpha", repr(alpha)]) + ["--teacher", teacher]
+    if spec.command[0] != "benchmarks/sb3_peers.py":
+        command += ["--progress-interval", "30", *EVAL_FLAGS]
+    return Run(method, seed, name, command, task, teacher, alpha, steps)
+
+
 def plan_runs(args: Args) -> list:
+    if args.suite == "teacher":
+        return plan_teacher_study(args)
     runs = []
     for task in SUITES[args.suite]:
         for method in args.methods:
-            spec = METHODS[method]
             for seed in args.seeds:
                 # the paper suite keeps its run names and commands, so its finished runs are found again
                 name = f"{method}__seed{seed}" if args.suite == "paper" else f"{task.name}__{method}__seed{seed}"
-                command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps), "--threads", "1"]
-                if args.suite != "paper":
-                    command += task.flags()
-                if spec.uses_teacher:
-                    command += ((["--alpha", repr(args.alpha)] if spec.command[0] == "ppo_prm.py" else [])
-                                + ["--teacher", repo_relative(task_teacher(task, args))])
-                if spec.command[0] != "benchmarks/sb3_peers.py":
-                    command += ["--progress-interval", "30", *EVAL_FLAGS]
-                runs.append(Run(method, seed, name, command, task))
+                runs.append(make_run(method, seed, name, task, args.total_timesteps, task.flags() if args.suite != "paper" else [],
+                                     task_teacher(task, args), args.alpha))
+    return runs
+
+
+def ladder_teacher(step: int) -> str:
+    return os.path.join(ROOT, "teachers", "ladder", f"LunarLander-v3_step{step}.pt")
+
+
+def study_teachers() -> list:
+    """The teacher study's teachers, weakest first: the ladder's rungs, then the shipped teacher."""
+    return [ladder_teacher(step) for step in LADDER_RUNGS] + [default_teacher(SUITES["teacher"][0].env_id)]
+
+
+def teacher_label(path: str) -> str:
+    """A teacher's short name: its ladder rung (step10000) or 'shipped'."""
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return stem.split("_")[-1] if "_step" in stem else "shipped"
+
+
+def plan_teacher_study(args: Args) -> list:
+    """Every cell of the teacher study, over args.seeds: (method, teacher, alpha, steps). A cell that is a paper-grid run
+    (the shipped teacher, alpha 1, the paper's steps; or PPO) has the paper grid's name and command, so it is that run."""
+    task = SUITES["teacher"][0]
+    teachers = study_teachers()
+    shipped, weak = teachers[-1], ladder_teacher(WEAK_RUNG)
+    users = [m for m in args.methods if METHODS[m].uses_teacher]
+    # the long runs first, so that they do not trail the grid
+    cells = [("ppo", None, None, args.matched_budget_steps), ("ppo", None, None, args.total_timesteps)] if "ppo" in args.methods else []
+    cells += [(m, t, args.alpha, args.total_timesteps) for t in teachers for m in users]
+    if "prm" in args.methods:
+        cells += [("prm", shipped, a, args.total_timesteps) for a in ALPHAS if a != args.alpha]
+        cells += [("prm", weak, a, args.total_timesteps) for a in WEAK_ALPHAS if a != args.alpha]
+    runs = []
+    for method, teacher, alpha, steps in cells:
+        for seed in args.seeds:
+            run = make_run(method, seed, "", task, steps, [], teacher, alpha)
+            paper = steps == args.total_timesteps and (run.teacher is None or (run.teacher == repo_relative(shipped) and run.alpha in (None, 1.0)))
+            if paper:
+                run.name = f"{method}__seed{seed}"
+            else:
+                parts = [teacher_label(teacher) if teacher else f"{steps // 1000}k"] + [method] + ([f"alpha{alpha:g}"] if run.alpha is not None else [])
+                run.name = "teacher_study/" + "__".join(parts) + f"__seed{seed}"
+            runs.append(run)
     return runs
 
 
@@ -432,6 +495,17 @@ def student_alone_metrics(folder: str, student_steps: int, threshold: float) -> 
     pooled = [np.concatenate([evaluations[s] for s in steps[max(0, k - EVAL_WINDOW + 1): k + 1]]).mean() for k in range(len(steps))]
     hits = [k for k in range(EVAL_WINDOW - 1, len(steps)) if pooled[k] >= threshold]
     return dict(eval_final_return=float(pooled[-1]), eval_steps_to_solve=steps[hits[0]] if hits else student_steps, eval_solved=bool(hits))
+
+
+def return_at_budget(evaluations: dict, budget: int) -> tuple:
+    """A run's student-alone return as it stood at env step budget: the mean of the episodes of its last EVAL_WINDOW
+    evaluations made at or before budget (the final return, cut at the budget); NaN before EVAL_WINDOW of them.
+    Returns (value, censored): censored when the run ended before the budget, so the value is its last one, a run with
+    fewer steps than the budget."""
+    steps = [step for step in sorted(evaluations) if step <= budget]
+    if len(steps) < EVAL_WINDOW:
+        return float("nan"), False
+    return float(np.concatenate([evaluations[step] for step in steps[-EVAL_WINDOW:]]).mean()), budget > max(evaluations)
 
 
 def iqm_with_ci(values: np.ndarray, resamples: int, seed: int = 0):
@@ -897,6 +971,10 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
     return rows
 
 
+def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
+    raise RunError("the teacher study's report is not written yet: run again with --report-only")
+
+
 def check_args(args: Args):
     if args.teacher is not None and args.suite != "paper":
         raise UserError(f"--teacher is for the paper suite; the {args.suite} suite takes each task's teachers/{{env_id}}.pt")
@@ -904,9 +982,12 @@ def check_args(args: Args):
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
-    check_flags(args, positive=("workers", "total_timesteps", "window", "bootstrap_resamples"))
+    check_flags(args, positive=("workers", "total_timesteps", "window", "bootstrap_resamples", "matched_budget_steps"))
     if not args.seeds or len(set(args.seeds)) != len(args.seeds):
         raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
+    if args.suite == "teacher" and any(METHODS[m].uses_teacher for m in args.methods):
+        for path in study_teachers():
+            load_teacher(path)  # the ladder's files: a missing one is refused now, not dozens of runs later
     for task in SUITES[args.suite]:
         task_threshold(task, args)
         if any(METHODS[m].uses_teacher for m in args.methods):
@@ -924,7 +1005,7 @@ def main(args: Args):
     try:
         runs = plan_runs(args)
         grid_seconds, failed = (None, []) if args.report_only else run_grid(runs, args, made_by["code_version"])
-        rows = (write_report if args.suite == "paper" else write_suite_report)(runs, args, grid_seconds, made_by)
+        rows = {"paper": write_report, "teacher": write_teacher_report}.get(args.suite, write_suite_report)(runs, args, grid_seconds, made_by)
     finally:
         lock.release()
     if failed:
