@@ -971,8 +971,209 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
     return rows
 
 
+def study_teacher_info(path: str) -> dict:
+    """A study teacher: its test and its cost two ways. cost: every env step up to it, as its JSON counts them (for a ladder
+    rung, the earlier rungs' tests included); alone: without the other rungs' tests, what making this one teacher took."""
+    meta = load_teacher(path)[1]
+    cost = meta["cost"]
+    return dict(label=teacher_label(path), path=repo_relative(path), mean=meta["evaluation"]["mean_return"], std=meta["evaluation"]["std_return"],
+                solved_rate=meta["evaluation"]["solved_rate"], train_steps=cost["train_env_steps"], cost=int(cost["env_steps"]),
+                cost_alone=int(cost["env_steps"] - cost.get("snapshot_test_env_steps", 0)), command=meta.get("command", "unknown"))
+
+
+def per_seed(values) -> str:
+    return ", ".join(f"{x:.1f}" for x in values)
+
+
+def break_even(ppo_curve: list, target: float) -> int | None:
+    """The first env step at which PPO alone's mean read-off (over seeds) reaches target; None if it never does."""
+    return next((step for step, mean in ppo_curve if mean >= target), None)
+
+
 def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
-    raise RunError("the teacher study's report is not written yet: run again with --report-only")
+    """The teacher study: the student alone's final return against the teacher's strength, against the total env steps
+    with the teacher's counted (PPO alone read off at the same budget), and against alpha."""
+    os.makedirs(args.out_dir, exist_ok=True)
+    finished = [r for r in runs if is_finished(r, args.runs_dir)]
+    teachers = {t["path"]: t for t in map(study_teacher_info, study_teachers())}
+    rows = []
+    for run in finished:
+        t = teachers.get(run.teacher)
+        row = run_metrics(run, args, t["cost"] if t else 0)
+        rows.append(dict(row, teacher=t["label"] if t else "", alpha=run.alpha if run.alpha is not None else "",
+                         teacher_cost=t["cost"] if t else 0, teacher_cost_alone=t["cost_alone"] if t else 0))
+    write_runs_csv(rows, args)
+    student = [r for r in rows if r["student_env_steps"] < args.matched_budget_steps]
+    student_steps = max((r["student_env_steps"] for r in student), default=args.total_timesteps)
+
+    def finals(method, teacher=None, alpha=None):
+        cell = [r for r in student if r["method"] == method and r["teacher"] == (teacher or "")
+                and (alpha is None or r["alpha"] in ("", alpha))]
+        return np.array([r["eval_final_return"] for r in sorted(cell, key=lambda r: r["seed"])])
+
+    long_runs = sorted((r for r in finished if r.total_timesteps == args.matched_budget_steps), key=lambda r: r.seed)
+    long_evals = [read_evaluations(r.folder(args.runs_dir)) for r in long_runs]
+
+    def ppo_at(budget):
+        read = [return_at_budget(e, budget) for e in long_evals]
+        return np.array([v for v, _ in read]), any(c for _, c in read)
+
+    ppo_curve = [(step, ppo_at(step)[0].mean()) for step in sorted(long_evals[0])] if long_evals else []
+    users = [m for m in args.methods if METHODS[m].uses_teacher]
+    ordered = sorted(teachers.values(), key=lambda t: t["mean"])
+    ppo200 = finals("ppo")
+    grid = (f"LunarLander-v3; {len(teachers)} teachers x {', '.join(users)} at alpha {args.alpha:g}; PRM's alpha in "
+            f"{', '.join(f'{a:g}' for a in ALPHAS)} (shipped teacher) and {', '.join(f'{a:g}' for a in WEAK_ALPHAS)} "
+            f"(rung step{WEAK_RUNG}); PPO alone for {args.total_timesteps:,} and {args.matched_budget_steps:,} env steps; "
+            f"seeds {', '.join(map(str, args.seeds))}")
+    lines = header_lines("StepScorer: is PRM worth its teacher?", grid, " of the student acting alone (10-episode evaluations); shaped "
+                         "rewards are never scores", "; P is P(X > Y) over runs and p the exact two-sided Mann-Whitney p (5 against 5: "
+                         "at least 0.008)", rows, runs, finished, args, grid_seconds, made)
+    lines += ["", "## The teachers", "",
+              "Rungs of one DQN run (`teachers/ladder/`, each the online network at that step, tested on 100 disjoint-seed episodes) "
+              "and the shipped teacher (a separate 500k run, its best validated network). **Cost** counts every env step up to the "
+              "teacher, as its JSON does: training, validation, and every test so far, the earlier rungs' tests included. **Made "
+              "alone** leaves out the other rungs' tests: what a run making only this teacher would have spent.", "",
+              "| teacher | file | training steps | test return (100 episodes) | solved rate | cost, env steps | made alone |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {t['label']} | `{t['path']}` | {t['train_steps']:,} | {t['mean']:.1f} ± {t['std']:.1f} | {t['solved_rate']:.2f} "
+              f"| {t['cost']:,} | {t['cost_alone']:,} |" for t in ordered]
+    # 1. strength
+    lines += ["", "## 1. The student's final return against the teacher's strength", "",
+              f"Final return: the student alone, the mean of its last {EVAL_WINDOW} evaluations ({EVAL_WINDOW * EVAL_EPISODES} episodes) "
+              f"after {student_steps:,} env steps. PPO alone at the same steps: {fmt_mean_std(ppo200)} ({per_seed(ppo200)}).", "",
+              "| teacher (test return) | " + " | ".join(METHODS[m].label for m in users) + " |", "|---|" + "---|" * len(users)]
+    for t in ordered:
+        cells = []
+        for m in users:
+            f = finals(m, t["label"], args.alpha)
+            cells.append(f"{fmt_mean_std(f)}; P(> PPO) = {versus({m: f, 'ppo': ppo200}, m, 'ppo', args.bootstrap_resamples)}" if len(f) else "–")
+        lines.append(f"| {t['label']} ({t['mean']:.1f}) | " + " | ".join(cells) + " |")
+    lines += ["", "Per seed:", "", "| teacher | " + " | ".join(METHODS[m].label for m in users) + " |", "|---|" + "---|" * len(users)]
+    lines += [f"| {t['label']} | " + " | ".join(per_seed(finals(m, t["label"], args.alpha)) for m in users) + " |" for t in ordered]
+    lines += ["", "![final return against the teacher's test return](strength.png)"]
+    # 2. budget
+    lines += ["", "## 2. Matched budget: the same env steps spent on PPO alone", "",
+              f"Budget: the student's {student_steps:,} env steps plus the teacher's cost. PPO alone at that budget: its return as it stood "
+              f"there (the mean of its last {EVAL_WINDOW} evaluations made by then), over the {len(long_runs)} seeds of its "
+              f"{args.matched_budget_steps:,}-step runs. `≥` marks a budget past those runs' end: PPO alone is read at its end, with "
+              "fewer env steps than the method used, so the comparison favours the method.", ""]
+    header = "| teacher | method | final return | budget (cost) | PPO alone at it | P(method > PPO at budget), exact p | budget (made alone) | PPO alone at it | P, p |"
+    lines += [header, "|---|---|---|---|---|---|---|---|---|"]
+    budget_rows = []
+    for t in ordered:
+        for m in users:
+            f = finals(m, t["label"], args.alpha)
+            if not len(f) or not long_evals:
+                continue
+            cells = []
+            for cost in (t["cost"], t["cost_alone"]):
+                budget = student_steps + cost
+                ppo, censored = ppo_at(budget)
+                cells += [f"{'≥' if censored else ''}{budget:,}", fmt_mean_std(ppo), versus({m: f, "ppo": ppo}, m, "ppo", args.bootstrap_resamples)]
+                budget_rows.append(dict(teacher=t["label"], method=m, cost=cost, budget=budget, final=f.mean(), ppo=ppo.mean(), censored=censored))
+            lines.append(f"| {t['label']} | {METHODS[m].label} | {fmt_mean_std(f)} | " + " | ".join(cells) + " |")
+    if ppo_curve:
+        lines += ["", "Break-even: PPO alone's mean return first reaches each cell's mean final return at the env step below; a "
+                  "teacher costing less than that step minus the student's steps would leave the method ahead in mean at a matched "
+                  "budget (first crossing of the mean curve over seeds; the curve is noisy, so read it to ±20k).", "",
+                  "| teacher | method | final return (mean) | PPO alone reaches it at | break-even teacher cost | teacher's cost (made alone) |",
+                  "|---|---|---|---|---|---|"]
+        for t in ordered:
+            for m in users:
+                f = finals(m, t["label"], args.alpha)
+                if not len(f):
+                    continue
+                step = break_even(ppo_curve, f.mean())
+                at = f"{step:,}" if step is not None else f"> {ppo_curve[-1][0]:,} (not within the runs)"
+                even = f"{step - student_steps:,}" if step is not None else f"> {ppo_curve[-1][0] - student_steps:,}"
+                lines.append(f"| {t['label']} | {METHODS[m].label} | {f.mean():.1f} | {at} | {even} | {t['cost']:,} ({t['cost_alone']:,}) |")
+    lines += ["", "![return against total env steps, the teacher's included](budget.png)"]
+    # 3. alpha
+    sweeps = [(teachers[repo_relative(default_teacher("LunarLander-v3"))], ALPHAS), (teachers[repo_relative(ladder_teacher(WEAK_RUNG))], WEAK_ALPHAS)]
+    lines += ["", "## 3. PRM's alpha", "", "PRM (regret) with the reward r - alpha * regret; every other flag as the paper's. PPO alone "
+              f"(alpha 0, in effect): {fmt_mean_std(ppo200)}.", "", "| teacher | alpha | final return | P(> PPO), exact p | per seed |", "|---|---|---|---|---|"]
+    for t, alphas in sweeps:
+        for a in alphas:
+            f = finals("prm", t["label"], a)
+            if len(f):
+                lines.append(f"| {t['label']} ({t['mean']:.1f}) | {a:g} | {fmt_mean_std(f)} | {versus({'prm': f, 'ppo': ppo200}, 'prm', 'ppo', args.bootstrap_resamples)} "
+                             f"| {per_seed(f)} |")
+    lines += ["", "![final return against alpha](alpha.png)"]
+    plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, sweeps, args, student_steps)
+    report = os.path.join(args.out_dir, "report.md")
+    with open(report, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"report written to {report}")
+    return rows
+
+
+def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, sweeps, args, student_steps):
+    plt = pyplot()
+
+    def errorbar(ax, x, values, **kw):
+        means = [v.mean() if len(v) else np.nan for v in values]
+        stds = [v.std(ddof=1) if len(v) > 1 else 0.0 for v in values]
+        ax.errorbar(x, means, yerr=stds, capsize=3, marker="o", **kw)
+
+    def ppo_band(ax, label):
+        if len(ppo200):
+            ax.axhspan(ppo200.mean() - ppo200.std(ddof=1), ppo200.mean() + ppo200.std(ddof=1), color=COLORS["ppo"], alpha=0.15)
+            ax.axhline(ppo200.mean(), color=COLORS["ppo"], label=label)
+
+    # strength
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    for m in users:
+        errorbar(ax, [t["mean"] for t in ordered], [finals(m, t["label"], args.alpha) for t in ordered], color=COLORS.get(m), label=METHODS[m].label)
+    ppo_band(ax, f"PPO alone, {student_steps // 1000}k steps")
+    for t in ordered:
+        ax.annotate(t["label"], (t["mean"], ax.get_ylim()[0]), fontsize=7, rotation=90, va="bottom")
+    ax.set_xlabel("teacher's test return (100 episodes)")
+    ax.set_ylabel("student-alone final return")
+    ax.set_title(f"final return after {student_steps // 1000}k student steps, mean ± sample std over seeds", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out_dir, "strength.png"), dpi=100)
+    plt.close(fig)
+    # budget
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    if long_evals:
+        steps = np.array(sorted(long_evals[0]))
+        curves = [np.array([return_at_budget(e, s)[0] for s in steps]) for e in long_evals]
+        keep = np.isfinite(curves[0])
+        plot_band(ax, steps[keep], [c[keep] for c in curves], "ppo")
+    for m in users:
+        points = [r for r in budget_rows if r["method"] == m and r["cost"] == next(t["cost"] for t in ordered if t["label"] == r["teacher"])]
+        if points:
+            values = [finals(m, r["teacher"], args.alpha) for r in points]
+            errorbar(ax, [r["budget"] for r in points], values, color=COLORS.get(m), linestyle="none", label=f"{METHODS[m].label} (teacher's cost + {student_steps // 1000}k)")
+            if m == "prm":
+                for r in points:
+                    ax.annotate(r["teacher"], (r["budget"], r["final"]), fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.set_xlabel("total env steps: the student's, plus the teacher's cost (its JSON's)")
+    ax.set_ylabel("student-alone return")
+    ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
+    ax.set_title(f"PPO alone (mean of its last {EVAL_WINDOW} evaluations, ± sample std) against the methods at their budgets", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out_dir, "budget.png"), dpi=100)
+    plt.close(fig)
+    # alpha
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    for (t, alphas), color in zip(sweeps, ("tab:orange", "tab:olive")):
+        errorbar(ax, list(alphas), [finals("prm", t["label"], a) for a in alphas], color=color, label=f"PRM, teacher {t['label']} ({t['mean']:.0f})")
+    ppo_band(ax, f"PPO alone, {student_steps // 1000}k steps")
+    ax.set_xscale("log")
+    ax.set_xlabel("alpha (reward r - alpha * regret)")
+    ax.set_ylabel("student-alone final return")
+    ax.set_title("PRM's sensitivity to alpha, mean ± sample std over seeds", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out_dir, "alpha.png"), dpi=100)
+    plt.close(fig)
 
 
 def check_args(args: Args):

@@ -37,7 +37,9 @@ SUITES = {
     # does the same with SB3's EvalCallback, and plain SB3 DQN (no validation) is measured beside them
     "dqn": [("SB3 DQN + validation", ["benchmarks/sb3_peers.py", "--algo", "dqn", "--validation"]),
             ("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
-            ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"])],
+            ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"]),
+            # the same work as plain SB3 DQN but for 10 episodes: one validation, at the end (it always validates at the end)
+            ("train_teacher.py, validating once", ["train_teacher.py", "--test-episodes", "10", "--eval-interval", "1000000000"])],
 }
 
 
@@ -106,9 +108,10 @@ def main(args: Args):
                   "ppo_baseline.py's SPS. With alpha 1 the policy, hence the episodes the env simulates, differ too. "
                   f"Timed inside the runs, computing the score took {min(shares):.1%} to {max(shares):.1%} of a ppo_prm.py run's time."]
     if args.suite == "dqn":
-        ratios = within_repeat_ratios(results, "train_teacher.py", "SB3 DQN")
-        lines += ["", f"train_teacher.py (with its validation) against SB3 DQN without any: {statistics.median(ratios):.2f}x "
-                  f"(per repeat {', '.join(f'{x:.2f}' for x in ratios)})."]
+        for ours, what in (("train_teacher.py", "with its validation"), ("train_teacher.py, validating once", "validating once")):
+            ratios = within_repeat_ratios(results, ours, "SB3 DQN")
+            lines += ["", f"train_teacher.py {what}, against SB3 DQN without validation: {statistics.median(ratios):.2f}x "
+                      f"(per repeat {', '.join(f'{x:.2f}' for x in ratios)})."]
     text = "\n".join(lines)
     print("\n" + text)
     if args.out:
