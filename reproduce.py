@@ -1001,9 +1001,10 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
         t = teachers.get(run.teacher)
         row = run_metrics(run, args, t["cost"] if t else 0)
         rows.append(dict(row, teacher=t["label"] if t else "", alpha=run.alpha if run.alpha is not None else "",
-                         teacher_cost=t["cost"] if t else 0, teacher_cost_alone=t["cost_alone"] if t else 0))
+                         teacher_cost=t["cost"] if t else 0, teacher_cost_alone=t["cost_alone"] if t else 0,
+                         total_timesteps=run.total_timesteps))
     write_runs_csv(rows, args)
-    student = [r for r in rows if r["student_env_steps"] < args.matched_budget_steps]
+    student = [r for r in rows if r["total_timesteps"] == args.total_timesteps]
     student_steps = max((r["student_env_steps"] for r in student), default=args.total_timesteps)
 
     def finals(method, teacher=None, alpha=None):
@@ -1086,7 +1087,12 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
                     continue
                 step = break_even(ppo_curve, f.mean())
                 at = f"{step:,}" if step is not None else f"> {ppo_curve[-1][0]:,} (not within the runs)"
-                even = f"{step - student_steps:,}" if step is not None else f"> {ppo_curve[-1][0] - student_steps:,}"
+                if step is None:
+                    even = f"> {ppo_curve[-1][0] - student_steps:,} (a lower bound)"
+                elif step <= student_steps:
+                    even = "none: PPO alone gets there within the student's own steps"
+                else:
+                    even = f"{step - student_steps:,}"
                 lines.append(f"| {t['label']} | {METHODS[m].label} | {f.mean():.1f} | {at} | {even} | {t['cost']:,} ({t['cost_alone']:,}) |")
     lines += ["", "![return against total env steps, the teacher's included](budget.png)"]
     # 3. alpha

@@ -288,7 +288,9 @@ def main(args: Args):
 
             if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
                 check_weights(q_network, global_step)
-                returns, lengths = evaluate_policy(greedy(q_network), args.env_id, args.eval_episodes, VALIDATION_SEED_OFFSET)
+                # greedy on the numpy view: half a torch forward's time a step, and validation is 30-40% of a teacher's env steps
+                returns, lengths = evaluate_policy(lambda obs: int(acting_q(obs.numpy()).argmax()), args.env_id, args.eval_episodes,
+                                                   VALIDATION_SEED_OFFSET)
                 validation_steps += int(lengths.sum())
                 writer.add_scalar("eval/mean_return", returns.mean(), global_step)
                 if returns.mean() > best["mean_return"]:

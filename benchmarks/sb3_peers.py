@@ -1,6 +1,7 @@
 """Stable-Baselines3 peers of our scripts, on the same hyperparameters, writing the same run files.
 
-SB3 PPO gets the paper's PPO_CONFIG (ppo_baseline.py's defaults); SB3 DQN gets train_teacher.py's
+SB3 PPO gets the paper's PPO_CONFIG (ppo_baseline.py's defaults, which ppo_continuous.py shares; on a continuous env
+such as LunarLanderContinuous-v3 SB3 makes it a diagonal Gaussian, log std 0 at the start); SB3 DQN gets train_teacher.py's
 defaults. Each run writes episodes.csv (raw returns, from SB3's Monitor) and summary.json (SPS of the
 learning loop), so benchmarks and reproduce.py read SB3 runs and ours alike. Needs `pip install -e .[bench]`.
 

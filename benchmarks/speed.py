@@ -5,6 +5,7 @@ same run on the same config. Each run is a fresh process with one torch thread; 
 over the learning loop's time (as SB3 counts its fps), peak memory is the process's maximum RSS.
 
     python benchmarks/speed.py --suite ppo     # SB3 PPO vs ppo_baseline.py vs ppo_prm.py (paper config)
+    python benchmarks/speed.py --suite continuous   # SB3 PPO vs ppo_continuous.py on LunarLanderContinuous-v3
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
 """
 
@@ -33,6 +34,9 @@ SUITES = {
                 ("ppo_prm.py (regret, alpha 1)", ["ppo_prm.py", "--score", "regret", *NO_EVAL]),
                 ("ppo_kickstart.py", ["ppo_kickstart.py", *NO_EVAL]),
                 ("ppo_jsrl.py", ["ppo_jsrl.py", *NO_EVAL])],
+    # continuous actions: SB3's PPO on a Box env is a diagonal Gaussian with a state-independent log std, as ours
+    "continuous": [("SB3 PPO (continuous)", ["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", "LunarLanderContinuous-v3"]),
+                   ("ppo_continuous.py", ["ppo_continuous.py", *NO_EVAL])],
     # train_teacher.py validates as it trains (10 greedy episodes every 10k steps, to keep the best network); the peer
     # does the same with SB3's EvalCallback, and plain SB3 DQN (no validation) is measured beside them
     "dqn": [("SB3 DQN + validation", ["benchmarks/sb3_peers.py", "--algo", "dqn", "--validation"]),
@@ -45,9 +49,9 @@ SUITES = {
 
 @dataclass
 class Args:
-    suite: Literal["ppo", "methods", "dqn"] = "ppo"
-    """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl) or dqn
-    (SB3 DQN, train_teacher)"""
+    suite: Literal["ppo", "methods", "continuous", "dqn"] = "ppo"
+    """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl), continuous
+    (SB3 PPO, ppo_continuous on LunarLanderContinuous) or dqn (SB3 DQN with and without validation, train_teacher)"""
     total_timesteps: int = 200_000
     """environment steps of every run"""
     seed: int = 42

@@ -9,6 +9,9 @@ from common.cli import UserError
 class SameStepEnvs:
     """num_envs copies of an env stepped in turn; an episode that ends is reset in that same step.
 
+    The action space is discrete, or with continuous=True a vector in a box; a continuous action is clipped to
+    the box's bounds as it is sent to the env, and the caller keeps the unclipped one (its log-prob is of that).
+
     This is what Gymnasium's SyncVectorEnv does with AutoresetMode.SAME_STEP: every step is a real
     transition, and the true last observation of an episode is handed over apart, to bootstrap a
     truncated one. (Gymnasium's default, NEXT_STEP, spends one extra step on each reset, whose action
@@ -22,7 +25,7 @@ class SameStepEnvs:
     carry the raw return in either mode.
     """
 
-    def __init__(self, env_id: str, num_envs: int = 1, reward_mode: str = "dense"):
+    def __init__(self, env_id: str, num_envs: int = 1, reward_mode: str = "dense", continuous: bool = False):
         try:
             gym.spec(env_id)
         except gym.error.Error as e:
@@ -34,8 +37,16 @@ class SameStepEnvs:
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
-        if not isinstance(self.single_action_space, gym.spaces.Discrete):
-            raise UserError(f"{env_id} has a {type(self.single_action_space).__name__} action space; only Discrete is supported")
+        space = self.single_action_space
+        if continuous and not (isinstance(space, gym.spaces.Box) and len(space.shape) == 1):
+            raise UserError(f"{env_id} has a {type(space).__name__} action space, not a vector of continuous actions: use a discrete script "
+                            "(ppo_baseline.py, ppo_prm.py, ...)")
+        if not continuous and not isinstance(space, gym.spaces.Discrete):
+            raise UserError(f"{env_id} has a {type(space).__name__} action space, not a discrete one: use a continuous script "
+                            "(ppo_continuous.py, ...)")
+        self.continuous = continuous
+        if continuous:  # an action is clipped to the bounds here, as it is sent to the env: the learner keeps the one it drew
+            self.low, self.high = space.low, space.high
         self.obs_dim = int(np.prod(self.single_observation_space.shape))
         self.returns, self.lengths = np.zeros(num_envs), np.zeros(num_envs, np.int64)
 
@@ -62,7 +73,8 @@ class SameStepEnvs:
         rewards, terminated, truncated = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, bool)
         last_obs, episodes = {}, []
         for i, env in enumerate(self.envs):
-            obs, reward, terminated[i], truncated[i], _ = env.step(int(actions[i]))
+            action = np.clip(actions[i], self.low, self.high) if self.continuous else int(actions[i])
+            obs, reward, terminated[i], truncated[i], _ = env.step(action)
             self.returns[i] += reward
             self.lengths[i] += 1
             ended_here = terminated[i] or truncated[i]

@@ -26,10 +26,12 @@ EVAL_FILE = "eval.csv"
 def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int = EVAL_SEED_OFFSET):
     """Raw returns and lengths of `episodes` episodes, episode i reset with seed + i.
 
-    greedy_action maps a float32 observation batch of shape (1, obs_dim), a tensor, to an action index (greedy() makes one
-    from a network; the periodic evaluation passes one that samples).
+    greedy_action maps a float32 observation batch of shape (1, obs_dim), a tensor, to an action: an index (greedy() makes
+    one from a network; the periodic evaluation passes one that samples) or, for continuous actions, a vector within the
+    action space's bounds.
     """
     env = gym.make(env_id)
+    box = isinstance(env.action_space, gym.spaces.Box)  # continuous actions are clipped to the bounds as they are sent
     returns, lengths = [], []
     for i in range(episodes):
         raise_if_stopped()
@@ -38,7 +40,7 @@ def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int =
         while not done:
             with torch.no_grad():
                 action = greedy_action(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
-            obs, reward, terminated, truncated, _ = env.step(int(action))
+            obs, reward, terminated, truncated, _ = env.step(np.clip(action, env.action_space.low, env.action_space.high) if box else action)
             total += float(reward)
             length += 1
             done = terminated or truncated
@@ -66,8 +68,9 @@ class StudentEvaluator:
             self.csv = csv.writer(self.file)
             self.csv.writerow(["global_step", "episode", "return", "length"])
 
-    def maybe_evaluate(self, policy, global_step: int, final: bool = False):
-        """Evaluate policy (obs batch -> logits, numpy) if an evaluation is due at global_step; always at the end."""
+    def maybe_evaluate(self, policy, global_step: int, final: bool = False, log_std: np.ndarray | None = None):
+        """Evaluate policy (obs batch -> logits, numpy; or with log_std given, the mean of a diagonal Gaussian with that
+        state-independent log std) if an evaluation is due at global_step; always at the end."""
         if self.file is None or not (global_step >= self.next_step or final):
             return
         while self.next_step <= global_step:
@@ -77,7 +80,11 @@ class StudentEvaluator:
             logits = policy(obs.numpy())[0]
             return int((logits + self.rng.gumbel(size=logits.shape)).argmax())
 
-        returns, lengths = evaluate_policy(act, self.env_id, self.episodes, PERIODIC_EVAL_SEED_OFFSET)
+        def act_continuous(obs):  # a sample of the Gaussian policy (evaluate_policy clips it to the bounds)
+            mean = policy(obs.numpy())[0]
+            return (mean + np.exp(log_std) * self.rng.standard_normal(mean.shape)).astype(np.float32)
+
+        returns, lengths = evaluate_policy(act if log_std is None else act_continuous, self.env_id, self.episodes, PERIODIC_EVAL_SEED_OFFSET)
         self.env_steps += int(lengths.sum())
         for i, (total, length) in enumerate(zip(returns, lengths)):
             self.csv.writerow([global_step, i + 1, f"{total:.4f}", length])

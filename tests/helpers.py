@@ -19,6 +19,14 @@ def ppo_scripts() -> list:
     return sorted(os.path.basename(p) for p in glob.glob(os.path.join(ROOT, "ppo_*.py")) if not p.endswith("_continuous.py"))
 
 
+def continuous_scripts() -> list:
+    """Every continuous-action PPO method file (ppo*_continuous.py)."""
+    import glob
+    import os
+
+    return sorted(os.path.basename(p) for p in glob.glob(os.path.join(ROOT, "ppo*_continuous.py")))
+
+
 def script_modules() -> list:
     import importlib
 
@@ -49,6 +57,26 @@ class CounterEnv(gym.Env):
 
 
 gym.register("Counter-v0", entry_point=CounterEnv, max_episode_steps=5, disable_env_checker=True)
+
+
+class EchoEnv(gym.Env):
+    """Continuous actions in [-1, 1]^2; obs = [t, the action the env received]; reward = the sum of that action.
+    Every episode is truncated by the time limit at t = 4 (registered with max_episode_steps=4)."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([self.t, *action], np.float32), float(np.sum(action)), False, False, {}
+
+
+gym.register("Echo-v0", entry_point=EchoEnv, max_episode_steps=4, disable_env_checker=True)
 
 
 def tiny_teacher(path, env_id="LunarLander-v3", obs_dim=8, n_actions=4, seed=0):

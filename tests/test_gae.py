@@ -1,5 +1,7 @@
 """GAE, bootstrapping, Gymnasium's autoreset and the update's speed devices, in both PPO scripts (they carry the same code by design)."""
 
+import importlib
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ import torch.nn as nn
 import ppo_baseline
 from common.env import SameStepEnvs
 from common.networks import NumpyMLP, mlp
-from tests.helpers import CounterEnv, script_modules  # noqa: F401  (CounterEnv registers Counter-v0)
+from tests.helpers import CounterEnv, continuous_scripts, script_modules  # noqa: F401  (CounterEnv registers Counter-v0)
 
 SCRIPTS = script_modules()  # every ppo_*.py: they carry the same PPO code by design
 
@@ -40,7 +42,7 @@ def reference_gae(rewards, values, outcomes, last_value, gamma, lam):
     return np.array(advantages)
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("script", SCRIPTS + [importlib.import_module(name[: -len(".py")]) for name in continuous_scripts()])
 def test_gae_matches_reference_on_terminations_truncations_and_cut_rollout(script):
     rng = np.random.default_rng(0)
     n = 12

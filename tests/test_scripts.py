@@ -13,7 +13,7 @@ import ppo_baseline
 import train_teacher
 from common.evaluate import evaluate_policy, load_agent_actor
 from common.metrics import read_episodes
-from tests.helpers import ROOT, ppo_scripts, run_in_process, run_script, short_run
+from tests.helpers import ROOT, continuous_scripts, ppo_scripts, run_in_process, run_script, short_run
 
 
 def test_smoke_run_writes_tensorboard_events_and_finite_raw_returns(tmp_path):
@@ -57,7 +57,7 @@ def documented_fields(script_path):
     return docs
 
 
-@pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py"])
 def test_help_lists_every_flag_with_its_doc(script, capsys):
     code, out, err = run_in_process(importlib.import_module(script[: -len(".py")]), ["--help"], capsys, with_stdout=True)
     assert code == 0, err
@@ -68,7 +68,7 @@ def test_help_lists_every_flag_with_its_doc(script, capsys):
         assert " ".join(doc.split()[:6]) in text, f"doc of --{field} missing from {script} --help"
 
 
-@pytest.mark.parametrize("script", [*ppo_scripts(), "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py"])
 def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path, capsys):
     module = importlib.import_module(script[: -len(".py")])
     code, err = run_in_process(module, ["--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs")], capsys)

@@ -118,7 +118,7 @@ def train_small_teacher(tmp_path, name, total, *extra):
 
 def test_a_snapshot_is_the_network_at_its_step_with_the_cost_spent_up_to_it(tmp_path):
     full = train_small_teacher(tmp_path, "full", 800, "--snapshot-steps", "400", "800")
-    short = train_small_teacher(tmp_path, "short", 400)  # stops at 400 and validates only there: its teacher is the step-400 network
+    train_small_teacher(tmp_path, "short", 400)  # stops at 400 and validates only there: its teacher is the step-400 network
     snapshot, snapshot_meta = load_teacher(str(tmp_path / "full" / "teacher_step400.pt"))
     stopped, stopped_meta = load_teacher(str(tmp_path / "short" / "teacher.pt"))
     assert all(torch.equal(a, b) for a, b in zip(snapshot.state_dict().values(), stopped.state_dict().values()))

@@ -58,3 +58,22 @@ def test_the_matched_budget_read_off_by_hand():
     assert np.isnan(value) and not censored
     # past the run's end: its last value, marked censored (the run had fewer steps than the budget)
     assert reproduce.return_at_budget(evaluations, 41) == (pytest.approx(35 / 5), True)
+
+
+def test_a_tiny_teacher_study_runs_every_cell_and_writes_its_tables_and_figures(tmp_path):
+    args = reproduce.Args(suite="teacher", methods=("ppo", "prm"), seeds=(1,), total_timesteps=1024, matched_budget_steps=2048, workers=2,
+                          runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
+    rows = reproduce.main(args)
+    teachers = reproduce.study_teachers()
+    assert len(rows) == 2 + len(teachers) + len(reproduce.ALPHAS) - 1 + len(reproduce.WEAK_ALPHAS) - 1
+    assert sorted(r["total_timesteps"] for r in rows if r["method"] == "ppo") == [1024, 2048]
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "missing run" not in report
+    for section in ("## The teachers", "## 1. ", "## 2. Matched budget", "Break-even", "## 3. PRM's alpha"):
+        assert section in report
+    student_steps = next(r["student_env_steps"] for r in rows if r["total_timesteps"] == 1024)
+    for teacher in map(reproduce.study_teacher_info, teachers):  # each teacher's measured cost, both ways, and its budget
+        assert f"| {teacher['cost']:,} | {teacher['cost_alone']:,} |" in report
+        assert f"{teacher['cost'] + student_steps:,}" in report
+    for figure in ("strength.png", "budget.png", "alpha.png"):
+        assert (tmp_path / "out" / figure).stat().st_size > 10_000
