@@ -61,6 +61,23 @@ def sample_categorical(logits: np.ndarray, gumbel_noise: np.ndarray) -> np.ndarr
     return (logits + gumbel_noise).argmax(-1)
 
 
+def flatten_parameters(module: nn.Module, with_grad: bool = True) -> torch.Tensor:
+    """All of module's parameters in one flat tensor, returned: each parameter becomes a view into it and, with_grad,
+    each .grad a view into its .grad, which backward fills in place. An update of the whole module is then one operation."""
+    params = list(module.parameters())
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
+    if with_grad:
+        flat.requires_grad_()
+        flat.grad = torch.zeros_like(flat)
+    offset = 0
+    for p in params:
+        p.data = flat.data[offset : offset + p.numel()].view_as(p)
+        if with_grad:
+            p.grad = flat.grad[offset : offset + p.numel()].view_as(p)
+        offset += p.numel()
+    return flat
+
+
 class FlatAdam:
     """Adam over all of a module's parameters held in one flat tensor, with the global-norm gradient clipping
     that goes before it.
@@ -74,14 +91,7 @@ class FlatAdam:
     """
 
     def __init__(self, module: nn.Module, lr: float, eps: float = 1e-8, betas=(0.9, 0.999)):
-        params = list(module.parameters())
-        self.flat = torch.cat([p.detach().reshape(-1) for p in params]).requires_grad_()
-        self.flat.grad = torch.zeros_like(self.flat)
-        offset = 0
-        for p in params:
-            p.data = self.flat.data[offset : offset + p.numel()].view_as(p)
-            p.grad = self.flat.grad[offset : offset + p.numel()].view_as(p)
-            offset += p.numel()
+        self.flat = flatten_parameters(module)
         self.lr, self.eps, self.betas = lr, eps, betas
         self.exp_avg, self.exp_avg_sq = torch.zeros_like(self.flat), torch.zeros_like(self.flat)
         self.steps = torch.zeros(())  # a tensor, as the fused kernel counts steps in place

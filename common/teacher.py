@@ -37,6 +37,42 @@ class QNetwork(nn.Module):
         return self.net(obs)
 
 
+class TD3Actor(nn.Module):
+    """Observation -> a deterministic action in [-1, 1]^act_dim (a ReLU MLP, then tanh); scale_action maps it to the env's box."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes=(400, 300)):
+        super().__init__()
+        self.net = nn.Sequential(*mlp(obs_dim, hidden_sizes, act_dim, activation=nn.ReLU), nn.Tanh())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class TwinQ(nn.Module):
+    """Two critics (observation, action in [-1, 1]^act_dim) -> Q, trained alike; TD3 takes their minimum."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes=(400, 300)):
+        super().__init__()
+        self.q1 = mlp(obs_dim + act_dim, hidden_sizes, 1, activation=nn.ReLU)
+        self.q2 = mlp(obs_dim + act_dim, hidden_sizes, 1, activation=nn.ReLU)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor):
+        x = torch.cat([obs, action], -1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+
+class CriticTeacher(nn.Module):
+    """A TD3 teacher: its actor mu and twin critics, for the continuous regret (Q = min of the two)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes=(400, 300)):
+        super().__init__()
+        self.actor = TD3Actor(obs_dim, act_dim, hidden_sizes)
+        self.critic = TwinQ(obs_dim, act_dim, hidden_sizes)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:  # the value of the teacher's own action, min(Q1, Q2)(s, mu(s))
+        return torch.minimum(*self.critic(obs, self.actor(obs)))
+
+
 def save_teacher(path: str, q_network: QNetwork, meta: dict):
     missing = [k for k in REQUIRED_META if k not in meta]
     assert not missing, f"teacher metadata lacks {missing}"
@@ -59,6 +95,8 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
     """(frozen QNetwork in eval mode, metadata); UserError in one line if the file does not fit."""
     payload = load_checkpoint(path, "teacher")
     meta = payload["meta"]
+    if meta.get("teacher_kind", "dqn") != "dqn":
+        raise UserError(f"{path} is a {meta.get('teacher_kind')} teacher (a critic, continuous actions), not a DQN teacher (discrete actions)")
     check_network_meta(meta, path, REQUIRED_META)
     if env_id is not None:
         check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
@@ -67,3 +105,26 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
     load_weights(q_network, payload, path, probe_dim=meta["obs_dim"])
     q_network.eval().requires_grad_(False)
     return q_network, meta
+
+
+def save_critic_teacher(path: str, teacher: CriticTeacher, meta: dict):
+    missing = [k for k in REQUIRED_META if k not in meta]
+    assert not missing and meta.get("teacher_kind") == "td3", f"critic teacher metadata lacks {missing or 'teacher_kind'}"
+    save_checkpoint(path, "teacher", meta, teacher.state_dict())
+
+
+def load_critic_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, act_dim: int | None = None):
+    """(frozen CriticTeacher in eval mode, metadata) from a file of train_teacher_td3.py; UserError in one line if it does not fit.
+    Its meta's n_actions is the action vector's size."""
+    payload = load_checkpoint(path, "teacher")
+    meta = payload["meta"]
+    if meta.get("teacher_kind", "dqn") != "td3":
+        raise UserError(f"{path} is a DQN teacher (discrete actions), not a TD3 critic teacher (continuous actions)")
+    check_network_meta(meta, path, REQUIRED_META)
+    if env_id is not None:
+        check_env_match(meta, path, "teacher", env_id, obs_dim, act_dim)
+    with torch.random.fork_rng(devices=[]):
+        teacher = CriticTeacher(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
+    load_weights(teacher, payload, path, probe_dim=meta["obs_dim"])
+    teacher.eval().requires_grad_(False)
+    return teacher, meta

@@ -57,7 +57,7 @@ def documented_fields(script_path):
     return docs
 
 
-@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py", "train_teacher_td3.py"])
 def test_help_lists_every_flag_with_its_doc(script, capsys):
     code, out, err = run_in_process(importlib.import_module(script[: -len(".py")]), ["--help"], capsys, with_stdout=True)
     assert code == 0, err
@@ -68,7 +68,7 @@ def test_help_lists_every_flag_with_its_doc(script, capsys):
         assert " ".join(doc.split()[:6]) in text, f"doc of --{field} missing from {script} --help"
 
 
-@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py"])
+@pytest.mark.parametrize("script", [*ppo_scripts(), *continuous_scripts(), "train_teacher.py", "train_teacher_td3.py"])
 def test_nonsensical_flag_gives_one_line_error_and_writes_nothing(script, tmp_path, capsys):
     module = importlib.import_module(script[: -len(".py")])
     code, err = run_in_process(module, ["--total-timesteps", "0", "--runs-dir", str(tmp_path / "runs")], capsys)

@@ -1,0 +1,310 @@
+"""Teacher for continuous actions: TD3 (Fujimoto et al., 2018), whose actor and twin critics the continuous regret reads.
+
+TD3 is DDPG with three changes, each visible below: twin critics and the minimum of their targets (against
+over-estimation), target policy smoothing (clipped noise on the target action), and actor and target updates
+every --policy-frequency critic updates. The defaults follow --env-id: rl-zoo's tuned TD3 settings (PRESETS). As
+train_teacher.py does for DQN, the greedy actor is validated every --eval-interval steps and the best networks are
+kept; they are tested on 100 disjoint-seed episodes and saved as a teacher file whose teacher_kind is "td3".
+
+    python train_teacher_td3.py --save-path teachers/LunarLanderContinuous-v3.pt
+    python train_teacher_td3.py --env-id Pendulum-v1 --save-path teachers/Pendulum-v1.pt
+    python train_teacher_td3.py --evaluate teachers/LunarLanderContinuous-v3.pt
+
+Actions: the actor's tanh gives [-1, 1]^act_dim, the space the critics see and the noise is added in; the env gets
+it scaled to its box.
+"""
+
+import copy
+import json
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from common.checkpoint import provenance
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command, warn
+from common.env import SameStepEnvs
+from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
+from common.metrics import EpisodeLog, new_run_dir, write_summary
+from common.networks import FlatAdam, NumpyMLP, flatten_parameters
+from common.teacher import CriticTeacher, load_critic_teacher, save_critic_teacher
+
+VALIDATION_SEED_OFFSET = 2_000_000  # as train_teacher.py: disjoint from training's and the test's
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 1
+    """seed of the run (python, numpy, torch and the env)"""
+    threads: int = 1
+    """torch threads of this process"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    save_path: str | None = None
+    """where the teacher goes (a JSON with its evaluation is written beside it); default runs/{run_name}/teacher.pt"""
+    evaluate: str | None = None
+    """evaluate this teacher file on --test-episodes episodes and exit, no training"""
+    progress_interval: float = 10.0
+    """seconds between two progress lines on stdout"""
+
+    # Algorithm: rl-zoo's tuned TD3 for LunarLanderContinuous; other envs take their PRESETS as defaults
+    env_id: str = "LunarLanderContinuous-v3"
+    """the id of the Gymnasium environment (continuous actions)"""
+    total_timesteps: int = 300_000
+    """total environment steps"""
+    learning_rate: float = 1e-3
+    """learning rate of the actor's and the critics' Adam"""
+    buffer_size: int = 200_000
+    """replay buffer capacity (transitions)"""
+    gamma: float = 0.98
+    """discount factor"""
+    tau: float = 0.005
+    """target networks move this fraction of the way to the online ones at each actor update"""
+    batch_size: int = 256
+    """transitions per gradient step (SB3's TD3 default)"""
+    exploration_noise: float = 0.1
+    """std of the Gaussian noise on the actor's action while collecting, in the [-1, 1] action space"""
+    learning_starts: int = 10_000
+    """environment steps of uniformly random actions before learning starts"""
+    train_frequency: int = 1
+    """environment steps between two training phases"""
+    gradient_steps: int = 1
+    """critic updates per training phase"""
+    policy_noise: float = 0.2
+    """std of the target policy smoothing noise"""
+    noise_clip: float = 0.5
+    """the smoothing noise is clipped to +- this"""
+    policy_frequency: int = 2
+    """critic updates per actor update (and target update)"""
+    hidden_sizes: tuple[int, ...] = (400, 300)
+    """hidden layer widths of the actor and of each critic"""
+
+    # Choosing and testing the teacher
+    eval_interval: int = 10_000
+    """environment steps between two validations of the greedy actor (the best is kept)"""
+    eval_episodes: int = 10
+    """episodes per validation"""
+    test_episodes: int = 100
+    """episodes of the final test (seeds disjoint from training and validation)"""
+
+
+# rl-zoo's tuned TD3 hyperparameters (rl-baselines3-zoo, hyperparams/td3.yml) as these flags' defaults for that env; rl-zoo
+# trains once an episode with as many gradient steps as it had steps, here one gradient step per env step.
+PRESETS = {
+    "LunarLanderContinuous-v3": {},
+    "Pendulum-v1": dict(total_timesteps=20_000, learning_starts=10_000, eval_interval=2_000),
+}
+
+
+def env_id_in(argv: list) -> str:
+    for i, arg in enumerate(argv):
+        if arg in ("--env-id", "--env_id") and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(("--env-id=", "--env_id=")):
+            return arg.split("=", 1)[1]
+    return Args.env_id
+
+
+def parse_with_preset(argv=None) -> Args:
+    argv = sys.argv[1:] if argv is None else argv
+    env_id = env_id_in(argv)
+    if env_id not in PRESETS and not any(a == "--evaluate" or a.startswith("--evaluate=") for a in argv):
+        warn(f"no tuned preset for {env_id} (there are: {', '.join(PRESETS)}); its flags default to LunarLanderContinuous's settings")
+    return parse_args(Args, argv, default=Args(env_id=env_id, **PRESETS.get(env_id, {})))
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions in numpy arrays; next_obs is the true next observation, actions are in [-1, 1]."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int):
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.actions = np.zeros((capacity, act_dim), np.float32)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminated = np.zeros(capacity, np.float32)
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(self, obs, next_obs, action, reward, terminated):
+        self.obs[self.pos], self.next_obs[self.pos], self.actions[self.pos] = obs, next_obs, action
+        self.rewards[self.pos], self.terminated[self.pos] = reward, terminated
+        self.pos = (self.pos + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator):
+        idx = rng.integers(0, self.size, batch_size)
+        return tuple(torch.from_numpy(a[idx]) for a in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated))
+
+
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "batch_size", "buffer_size", "train_frequency", "gradient_steps", "policy_frequency",
+                                "eval_interval", "eval_episodes", "test_episodes", "threads", "learning_rate"),
+                non_negative=("learning_starts", "progress_interval", "exploration_noise", "policy_noise", "noise_clip"),
+                unit_interval=("gamma", "tau"))
+    if not args.hidden_sizes or not all(isinstance(h, int) and h > 0 for h in args.hidden_sizes):
+        raise UserError(f"--hidden-sizes must be positive whole numbers, not {args.hidden_sizes}")
+
+
+def scaler(space):
+    """Maps actions in [-1, 1] to the env's box."""
+    low, high = space.low.astype(np.float32), space.high.astype(np.float32)
+    return lambda action: low + (np.asarray(action, np.float32) + 1.0) * 0.5 * (high - low)
+
+
+def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, spent: dict, **evaluation_notes) -> dict:
+    """Test the greedy actor on --test-episodes disjoint-seed episodes, then save the teacher with its meta (and a JSON)."""
+    to_env = scaler(SameStepEnvs(args.env_id, 1, continuous=True).single_action_space)
+    returns, lengths = evaluate_policy(lambda obs: to_env(teacher.actor(obs)[0].detach().numpy()), args.env_id, args.test_episodes,
+                                       EVAL_SEED_OFFSET)
+    evaluation = {**summarize_returns(returns, args.env_id), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
+                  **evaluation_notes}
+    cost = dict(**spent, test_env_steps=int(lengths.sum()))
+    cost["env_steps"] = sum(cost.values())
+    meta = dict(about, total_timesteps=spent["train_env_steps"], evaluation=evaluation, cost=cost)
+    save_critic_teacher(path, teacher, meta)
+    with open(os.path.splitext(path)[0] + ".json", "w") as f:
+        json.dump(meta, f, indent=2)
+    return meta
+
+
+def evaluate_file(path: str, episodes: int):
+    teacher, meta = load_critic_teacher(path)
+    to_env = scaler(SameStepEnvs(meta["env_id"], 1, continuous=True).single_action_space)
+    returns, _ = evaluate_policy(lambda obs: to_env(teacher.actor(obs)[0].numpy()), meta["env_id"], episodes, EVAL_SEED_OFFSET)
+    result = summarize_returns(returns, meta["env_id"])
+    print(json.dumps({"teacher": path, "env_id": meta["env_id"], **result}))
+    return result
+
+
+def main(args: Args):
+    if args.evaluate:
+        return evaluate_file(args.evaluate, args.test_episodes)
+    made_by = provenance()
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as train_teacher.py: subnormal Adam moments of dead ReLU units are ~5x slower
+    envs = SameStepEnvs(args.env_id, 1, continuous=True)
+    obs_dim, act_dim = envs.obs_dim, envs.single_action_space.shape[0]
+    to_env = scaler(envs.single_action_space)
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    episode_log = EpisodeLog(run_dir)
+
+    teacher = CriticTeacher(obs_dim, act_dim, args.hidden_sizes)
+    actor, critic = teacher.actor, teacher.critic
+    actor_optimizer = FlatAdam(actor, lr=args.learning_rate)
+    critic_optimizer = FlatAdam(critic, lr=args.learning_rate)  # one Adam over both critics, as SB3's TD3
+    actor_target, critic_target = copy.deepcopy(actor).requires_grad_(False), copy.deepcopy(critic).requires_grad_(False)
+    # the targets as flat tensors too: a soft update of a whole network is then one lerp_
+    actor_target_flat, critic_target_flat = flatten_parameters(actor_target, False), flatten_parameters(critic_target, False)
+    acting = NumpyMLP(actor.net)  # numpy view of the online actor's weights, for acting per step
+    buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim)
+    rng = np.random.default_rng(args.seed)
+    best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(teacher.state_dict()), "global_step": 0}
+    validation_steps = 0
+    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=list(args.hidden_sizes), seed=args.seed,
+                 teacher_kind="td3", action_low=envs.single_action_space.low.tolist(), action_high=envs.single_action_space.high.tolist(),
+                 **made_by)
+
+    obs = envs.reset(seed=args.seed)
+    start_time, last_print, critic_updates = time.time(), 0.0, 0
+    critic_loss = actor_loss = torch.tensor(0.0)
+    try:
+        for global_step in range(1, args.total_timesteps + 1):
+            raise_if_stopped()
+            if global_step <= args.learning_starts:
+                action = rng.uniform(-1.0, 1.0, act_dim).astype(np.float32)
+            else:
+                action = np.clip(acting(obs)[0] + rng.normal(0.0, args.exploration_noise, act_dim), -1.0, 1.0).astype(np.float32)
+            next_obs, rewards, terminated, truncated, ended_obs, ended = envs.step(to_env(action)[None])
+            # bootstrap past a truncation: store the true final observation and "not terminated"
+            buffer.add(obs[0], (next_obs if ended_obs is None else ended_obs)[0], action, rewards[0], terminated[0])
+            for _, raw_return, length in ended:
+                episode_log.add(global_step, raw_return, length)
+                writer.add_scalar("charts/episodic_return", raw_return, global_step)
+                writer.add_scalar("charts/episodic_length", length, global_step)
+            obs = next_obs
+
+            if global_step > args.learning_starts and global_step % args.train_frequency == 0:
+                for _ in range(args.gradient_steps):
+                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
+                    with torch.no_grad():
+                        # target policy smoothing: the target actor's action plus clipped noise, kept in the box
+                        noise = (torch.randn_like(b_actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+                        next_actions = (actor_target(b_next_obs) + noise).clamp(-1.0, 1.0)
+                        next_q = torch.minimum(*critic_target(b_next_obs, next_actions))  # twin critics: the smaller target
+                        target = b_rewards + args.gamma * (1.0 - b_terminated) * next_q
+                    q1, q2 = critic(b_obs, b_actions)
+                    critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+                    critic_optimizer.zero_grad()
+                    critic_loss.backward()
+                    critic_optimizer.step()
+                    critic_updates += 1
+                    if critic_updates % args.policy_frequency == 0:  # delayed actor and target updates
+                        critic.requires_grad_(False)  # the actor's loss needs no gradient for the critics' weights
+                        actor_loss = -critic.q1(torch.cat([b_obs, actor(b_obs)], -1)).mean()
+                        actor_optimizer.zero_grad()
+                        actor_loss.backward()
+                        actor_optimizer.step()
+                        critic.requires_grad_(True)
+                        with torch.no_grad():
+                            actor_target_flat.lerp_(actor_optimizer.flat, args.tau)
+                            critic_target_flat.lerp_(critic_optimizer.flat, args.tau)
+                if global_step % 1000 == 0:
+                    check_finite("critic loss", critic_loss, global_step, "is the learning rate too large?")
+                    check_finite("actor loss", actor_loss, global_step, "is the learning rate too large?")
+                    writer.add_scalar("losses/critic_loss", critic_loss.item(), global_step)
+                    writer.add_scalar("losses/actor_loss", actor_loss.item(), global_step)
+                    writer.add_scalar("losses/q_values", q1.mean().item(), global_step)
+                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+            if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
+                for name, flat in (("actor", actor_optimizer.flat), ("critic", critic_optimizer.flat)):
+                    check_finite(f"weight ({name})", flat, global_step)
+                returns, lengths = evaluate_policy(lambda o: to_env(acting(o.numpy())[0]), args.env_id, args.eval_episodes,
+                                                   VALIDATION_SEED_OFFSET)
+                validation_steps += int(lengths.sum())
+                writer.add_scalar("eval/mean_return", returns.mean(), global_step)
+                if returns.mean() > best["mean_return"]:
+                    best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(teacher.state_dict()), "global_step": global_step}
+            if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
+                last_print = time.time()
+                print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
+                      f"| episodes {len(episode_log.returns):>5} | mean raw return (last 100) {episode_log.recent_mean():8.1f} "
+                      f"| best validation {best['mean_return']:7.1f} at {best['global_step']}", flush=True)
+    finally:
+        torch.set_flush_denormal(False)
+        writer.close()
+        episode_log.close()
+        envs.close()
+
+    train_seconds = time.time() - start_time
+    teacher.load_state_dict(best["state_dict"])
+    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))
+    meta = test_and_save(save_path, teacher, args, about, dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps),
+                         chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
+    evaluation, cost = meta["evaluation"], meta["cost"]
+    write_summary(run_dir, dict(args=vars(args), teacher=save_path, **meta))
+    print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
+          f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
+          f"cost {cost['env_steps']:,} env steps in all")
+    return save_path
+
+
+if __name__ == "__main__":
+    run_command(main, parse_with_preset(), check_args, "stopped; what was logged so far is kept in its run folder")
