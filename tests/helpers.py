@@ -90,6 +90,19 @@ def tiny_teacher(path, env_id="LunarLander-v3", obs_dim=8, n_actions=4, seed=0):
     return q
 
 
+def tiny_critic_teacher(path, env_id="LunarLanderContinuous-v3", obs_dim=8, act_dim=2, seed=0):
+    """A random (untrained) TD3 critic teacher file, enough to exercise the continuous scores' code paths."""
+    import torch
+
+    from common.teacher import CriticTeacher, save_critic_teacher
+
+    torch.manual_seed(seed)
+    teacher = CriticTeacher(obs_dim, act_dim, (16,))
+    save_critic_teacher(str(path), teacher, dict(env_id=env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=[16], total_timesteps=0,
+                                                 seed=seed, teacher_kind="td3"))
+    return teacher
+
+
 def short_run(args_cls, tmp_path, name, **overrides):
     """Args for a run of two 512-step rollouts, one epoch, writing under tmp_path."""
     fields = dict(total_timesteps=1024, num_steps=512, update_epochs=1, runs_dir=str(tmp_path), run_name=name, progress_interval=1e9)

@@ -1,0 +1,455 @@
+"""PPO + PRM for continuous actions: ppo_continuous.py plus the step-wise score of a TD3 critic teacher, added before GAE.
+
+With continuous actions max_a Q(s, a) has no closed form, so the teacher's own action mu(s) stands for the best one:
+    regret(s, a) = max(Q(s, mu(s)), Q(s, a)) - Q(s, a)  (>= 0),   r_aug = r - alpha * regret,
+with Q the smaller of the teacher's twin critics and a the action the env received (clipped to its box). The regret is
+0 where the student's action is at least as good as the teacher's, by the teacher's own measure. --score pbrs shapes
+with Phi(s) = Q(s, mu(s)) instead, and --score none reproduces ppo_continuous.py exactly. The logged
+charts/episodic_return is always the raw environment return; the shaped one is logged apart.
+
+    python ppo_prm_continuous.py --alpha 1.0 --seed 42
+    tensorboard --logdir runs
+"""
+
+import os
+import random
+import time
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from common.checkpoint import provenance
+from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command, warn
+from common.env import SameStepEnvs
+from common.evaluate import StudentEvaluator, save_agent
+from common.metrics import EpisodeLog, new_run_dir, write_summary
+from common.networks import FlatAdam, NumpyMLP, mlp
+from common.teacher import find_teacher, load_critic_teacher
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 42
+    """seed of the run (python, numpy, torch and the env)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` and deterministic algorithms"""
+    threads: int = 1
+    """torch threads of this process; run seeds as parallel processes instead"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json, the saved agent"""
+    run_name: str | None = None
+    """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    capture_video: bool = False
+    """record videos of the agent (needs `pip install -e .[video]`) to runs/{run_name}/videos"""
+    save_model: bool = False
+    """save the actor to runs/{run_name}/agent.pt (evaluate with `python -m common.evaluate`)"""
+    progress_interval: float = 5.0
+    """seconds between two progress lines on stdout (0 = one per rollout)"""
+    eval_interval: int = 10_240
+    """env steps between two evaluations of the student alone (eval.csv, eval/return; not training samples); 0 = none"""
+    eval_episodes: int = 10
+    """episodes per evaluation (env seeds 3,000,000 + i, disjoint from training's)"""
+
+    # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
+    env_id: str = "LunarLanderContinuous-v3"
+    """the id of the Gymnasium environment (continuous actions, a vector in a box)"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
+    total_timesteps: int = 200_000
+    """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
+    learning_rate: float = 3e-4
+    """learning rate of the Adam optimizer"""
+    adam_eps: float = 1e-5
+    """epsilon of Adam (SB3's PPO uses 1e-5)"""
+    num_envs: int = 1
+    """number of parallel environments"""
+    num_steps: int = 2048
+    """steps per environment per rollout (SB3's n_steps)"""
+    anneal_lr: bool = False
+    """linearly anneal the learning rate to 0 (CleanRL's default; off in SB3)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """lambda of generalized advantage estimation"""
+    minibatch_size: int = 64
+    """transitions per minibatch (SB3's batch_size)"""
+    update_epochs: int = 10
+    """passes over the rollout per update"""
+    norm_adv: bool = True
+    """normalise advantages within each minibatch"""
+    clip_coef: float = 0.2
+    """surrogate clipping coefficient"""
+    clip_vloss: bool = False
+    """clip the value loss around the old values, with clip_coef (CleanRL's default; off in SB3)"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient (the value loss is the plain MSE, as in SB3)"""
+    max_grad_norm: float = 0.5
+    """maximum global norm of the gradient"""
+    target_kl: float | None = None
+    """stop the update's epochs early once the approximate KL exceeds this (None = never)"""
+    hidden_size: int = 64
+    """width of the two hidden layers of the actor and of the critic"""
+    log_std_init: float = 0.0
+    """the policy's log std at the start, the same for every action dimension (SB3's default: 0, std 1)"""
+
+    # The step-wise score
+    score: Literal["regret", "pbrs", "none"] = "regret"
+    """step-wise score added to the rewards; none reproduces ppo_continuous.py exactly"""
+    alpha: float = 1.0
+    """weight of the teacher's score: r - alpha * regret, or r + alpha * (gamma Phi(s') - Phi(s)) for pbrs"""
+    teacher: str | None = None
+    """critic teacher file (made by train_teacher_td3.py); default teachers/{env_id}.pt"""
+
+
+class Batch(NamedTuple):
+    """A flattened rollout, or one minibatch of it: what the PPO loss reads, by name."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor  # as drawn, before clipping to the bounds
+    logprobs: torch.Tensor  # of the actions, under the policy that collected the rollout
+    advantages: torch.Tensor
+    returns: torch.Tensor  # the critic's targets
+    values: torch.Tensor  # the critic's values when the rollout was collected
+
+
+LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
+
+
+class Agent(nn.Module):
+    """Separate actor (the Gaussian's mean) and critic MLPs with orthogonal init (gains sqrt(2), 0.01 for the mean, 1 for
+    value), and a log std per action dimension that does not depend on the state."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_size: int = 64, log_std_init: float = 0.0):
+        super().__init__()
+        self.hidden_sizes = [hidden_size, hidden_size]
+        self.actor = mlp(obs_dim, self.hidden_sizes, act_dim, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), log_std_init))
+        self.critic = mlp(obs_dim, self.hidden_sizes, 1, out_gain=1.0)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def log_prob_and_entropy(self, obs: torch.Tensor, actions: torch.Tensor):
+        """log N(actions; mean(obs), exp(log_std)^2) summed over the action dimensions, and the Gaussian's entropy:
+        torch.distributions.Normal's formulas (a test holds them equal), written out as its objects cost more here."""
+        z = (actions - self.actor(obs)) * torch.exp(-self.log_std)
+        log_prob = (-0.5 * z.square() - self.log_std - LOG_SQRT_2PI).sum(-1)
+        entropy = (0.5 + LOG_SQRT_2PI + self.log_std).sum().expand(len(obs))
+        return log_prob, entropy
+
+
+def collect_rollout(envs, policy: NumpyMLP, std: np.ndarray, rng, next_obs: np.ndarray, num_steps: int):
+    """Step the envs num_steps times, sampling actions from the Gaussian of mean policy(obs) (the actor, in numpy) and std.
+
+    Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
+    truncated and final_obs (the true next observation where an episode ended, for bootstrapping), and
+    episodes: (step, env index, raw return, length) of each episode that ended, in order.
+    """
+    num_envs, obs_dim = next_obs.shape
+    obs = np.zeros((num_steps, num_envs, obs_dim), np.float32)
+    final_obs = np.zeros_like(obs)
+    actions = np.zeros((num_steps, num_envs, envs.single_action_space.shape[0]), np.float32)
+    rewards = np.zeros((num_steps, num_envs), np.float32)
+    terminated = np.zeros((num_steps, num_envs), bool)
+    truncated = np.zeros((num_steps, num_envs), bool)
+    episodes = []
+    noise = rng.standard_normal(actions.shape).astype(np.float32) * std  # one draw per rollout
+    for step in range(num_steps):
+        obs[step] = next_obs
+        actions[step] = policy(next_obs) + noise[step]  # unclipped: the env clips it to the bounds, the log-prob is of this
+        next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
+        if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
+            final_obs[step] = ended_obs
+            episodes += [(step, *episode) for episode in ended]
+    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
+                   final_obs=final_obs, episodes=episodes)
+    return rollout, next_obs
+
+
+def teacher_values(teacher, obs: np.ndarray, env_actions: np.ndarray, low: np.ndarray, high: np.ndarray):
+    """(Q(s, mu(s)), Q(s, a)) of the teacher, Q the smaller of its twin critics, for a batch of states and the actions
+    the env received; the critics see actions in [-1, 1], the env's box scaled. One batched call each."""
+    with torch.no_grad():
+        obs = torch.from_numpy(obs)
+        scaled = torch.from_numpy((2.0 * (env_actions - low) / (high - low) - 1.0).astype(np.float32))
+        return teacher(obs).numpy(), torch.minimum(*teacher.critic(obs, scaled)).numpy()
+
+
+def continuous_regret(q_teacher: np.ndarray, q_taken: np.ndarray) -> np.ndarray:
+    """max(Q(s, mu(s)), Q(s, a)) - Q(s, a): how much value the action gave up against the teacher's own, by its critic.
+
+    Never negative, and 0 where the action is worth at least the teacher's.
+    """
+    return np.maximum(q_teacher, q_taken) - q_taken
+
+
+def potential_shaping(phi: np.ndarray, phi_next: np.ndarray, terminated: np.ndarray, gamma: float) -> np.ndarray:
+    """gamma * Phi(s') - Phi(s), with Phi = 0 after termination (Ng et al. 1999: leaves the optimal policy as is).
+
+    After a truncation s' is the final observation, whose potential counts: the episode did not end there.
+    """
+    return gamma * np.where(terminated, 0.0, phi_next) - phi
+
+
+def true_next_obs(rollout: dict, next_obs: np.ndarray) -> np.ndarray:
+    """s_{t+1} of every step: the next step's observation, or the final one where an episode ended."""
+    following = np.concatenate([rollout["obs"][1:], next_obs[None]])
+    ended = (rollout["terminated"] | rollout["truncated"])[..., None]
+    return np.where(ended, rollout["final_obs"], following)
+
+
+def episode_sums(rewards: np.ndarray, dones: np.ndarray, running: np.ndarray) -> list:
+    """Sum of rewards over each episode that ends in this rollout, in time then env order.
+
+    running holds each env's partial sum of an episode begun in an earlier rollout; updated in place.
+    """
+    cumulative = np.cumsum(rewards, 0, dtype=np.float64) + running
+    start = np.zeros_like(running)
+    sums = []
+    for t, i in zip(*np.nonzero(dones)):
+        sums.append(float(cumulative[t, i] - start[i]))
+        start[i] = cumulative[t, i]
+    running[:] = cumulative[-1] - start
+    return sums
+
+
+def next_state_values(agent: Agent, rollout: dict, next_obs: np.ndarray):
+    """(V(s_t), V(s_{t+1})) for the whole rollout in batched critic calls (two, three with truncations).
+
+    V(s_{t+1}) is 0 where the episode terminated, and the value of the final observation where it was
+    truncated (the time limit is not part of the task, so the return goes on past it).
+    """
+    num_steps, num_envs, obs_dim = rollout["obs"].shape
+    with torch.no_grad():
+        values = agent.get_value(torch.from_numpy(rollout["obs"])).numpy()
+        next_values = np.concatenate([values[1:], agent.get_value(torch.from_numpy(next_obs))[None].numpy()])
+        cut = rollout["truncated"] & ~rollout["terminated"]
+        if cut.any():
+            next_values[cut] = agent.get_value(torch.from_numpy(rollout["final_obs"][cut])).numpy()
+    next_values[rollout["terminated"]] = 0.0
+    return values, next_values
+
+
+def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: float):
+    """Generalized advantage estimation; arrays of shape (num_steps, num_envs).
+
+    next_values[t] is the value of the true next state (0 after termination); dones[t] (terminated or
+    truncated) stops the recursion, because step t+1 then belongs to the next episode.
+    """
+    deltas = rewards + gamma * next_values - values
+    carry = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(deltas)
+    last = np.zeros(deltas.shape[1], deltas.dtype)
+    for t in reversed(range(len(deltas))):
+        last = deltas[t] + carry[t] * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> torch.Tensor:
+    """Advantages standardised (mean 0, std 1) within each minibatch of minibatch_size consecutive ones.
+
+    What SB3 and CleanRL do to each minibatch inside the update loop, done for a whole epoch's
+    minibatches in one batched operation (five operations a minibatch are a tenth of its cost here).
+    A minibatch of a single advantage is left as it is, as in SB3.
+    """
+    def standardize(rows):  # one minibatch a row
+        return (rows - rows.mean(1, keepdim=True)) / (rows.std(1, keepdim=True) + 1e-8)
+
+    full = len(advantages) - len(advantages) % minibatch_size
+    head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
+    if minibatch_size > 1 and len(head):
+        head = standardize(head)
+    if len(tail) > 1:
+        tail = standardize(tail[None])[0]
+    return torch.cat([head.reshape(-1), tail])
+
+
+def approx_kl(logratio: torch.Tensor) -> float:
+    """Unbiased low-variance estimate of KL(old || new) from log(new/old) of sampled actions (Schulman, 2020)."""
+    return ((logratio.exp() - 1) - logratio).mean().item()
+
+
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate", "adam_eps",
+                                "clip_coef", "max_grad_norm", "target_kl", "hidden_size", "eval_episodes"),
+                non_negative=("ent_coef", "vf_coef", "progress_interval", "eval_interval"), unit_interval=("gamma", "gae_lambda"))
+    if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
+        raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
+    if args.alpha < 0:
+        warn(f"--alpha {args.alpha} is negative: the score now rewards what it should penalise (an ablation?)")
+    if args.capture_video:
+        try:
+            import moviepy  # noqa: F401
+        except ImportError:
+            raise UserError("--capture-video needs moviepy: pip install -e .[video]")
+
+
+def main(args: Args):
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this run
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    envs = SameStepEnvs(args.env_id, args.num_envs, args.reward_mode, continuous=True)
+    obs_dim, act_dim = envs.obs_dim, envs.single_action_space.shape[0]
+    teacher = None
+    if args.score != "none":  # frozen: eval mode, no gradients (load_critic_teacher sees to it)
+        args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
+        teacher, _ = load_critic_teacher(args.teacher, args.env_id, obs_dim, act_dim)
+
+    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    if args.capture_video:
+        envs.record_video(os.path.join(run_dir, "videos"))
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    episode_log = EpisodeLog(run_dir, extra_columns=["shaped_return"])
+
+    agent = Agent(obs_dim, act_dim, args.hidden_size, args.log_std_init)
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: see FlatAdam for why
+    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=args.adam_eps)
+    policy = NumpyMLP(agent.actor)  # acts in the rollout; shares the actor's weights
+    evaluator = StudentEvaluator(args.env_id, run_dir, writer, args.eval_interval, args.eval_episodes, args.seed)
+    rng = np.random.default_rng(args.seed)  # draws the rollout's actions
+
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    global_step, start_time, last_print = 0, time.time(), 0.0
+    shaped_running = np.zeros(args.num_envs)  # shaped return of each env's unfinished episode
+    prm_seconds = 0.0  # time spent computing the score, reported in summary.json
+    next_obs = envs.reset(seed=args.seed)
+
+    try:
+        for iteration in range(1, num_iterations + 1):
+            raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
+            if args.anneal_lr:
+                optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+
+            rollout, next_obs = collect_rollout(envs, policy, agent.log_std.detach().exp().numpy(), rng, next_obs, args.num_steps)
+            values, next_values = next_state_values(agent, rollout, next_obs)
+            rewards = rollout["rewards"]
+            check_finite("reward from the env", rewards, global_step)
+            dones = rollout["terminated"] | rollout["truncated"]
+
+            # PRM: the step-wise score of every (s_t, a_t), in batched teacher calls once a rollout
+            prm_start = time.time()
+            score = np.zeros_like(rewards)
+            if teacher is not None:
+                low, high = envs.single_action_space.low, envs.single_action_space.high
+                q_teacher, q_taken = teacher_values(teacher, rollout["obs"], np.clip(rollout["actions"], low, high), low, high)
+                step_regret = continuous_regret(q_teacher, q_taken)
+                if args.score == "regret":
+                    score -= args.alpha * step_regret
+                if args.score == "pbrs":
+                    with torch.no_grad():
+                        phi_next = teacher(torch.from_numpy(true_next_obs(rollout, next_obs))).numpy()
+                    score += args.alpha * potential_shaping(q_teacher, phi_next, rollout["terminated"], args.gamma)
+                writer.add_scalar("prm/regret_mean", step_regret.mean(), global_step)
+                writer.add_scalar("prm/regret_max", step_regret.max(), global_step)
+                writer.add_scalar("prm/teacher_better_share", (q_teacher > q_taken).mean(), global_step)
+            writer.add_scalar("prm/score_mean", score.mean(), global_step)
+            rewards = rewards + score  # the shaped rewards are what GAE and the critic see
+            check_finite("shaped reward", rewards, global_step, "is --alpha too large?")
+            shaped_returns = episode_sums(rewards, dones, shaped_running)
+            prm_seconds += time.time() - prm_start
+
+            advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
+            for (step, _, raw_return, length), shaped_return in zip(rollout["episodes"], shaped_returns):
+                episode_step = global_step + (step + 1) * args.num_envs
+                episode_log.add(episode_step, raw_return, length, shaped_return)
+                writer.add_scalar("charts/episodic_return", raw_return, episode_step)  # raw, never shaped
+                writer.add_scalar("charts/shaped_return", shaped_return, episode_step)
+                writer.add_scalar("charts/episodic_length", length, episode_step)
+            global_step += batch_size
+
+            # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
+            b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
+            b_actions = torch.from_numpy(rollout["actions"].reshape(batch_size, act_dim))
+            with torch.no_grad():
+                b_logprobs, _ = agent.log_prob_and_entropy(b_obs, b_actions)
+            batch = Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
+                          returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)))
+
+            loss_terms, logratios = [], []
+            for epoch in range(args.update_epochs):
+                epoch_start = len(logratios)
+                perm = torch.randperm(batch_size)  # shuffle once per epoch; minibatches are then slices
+                shuffled = Batch(*(field[perm] for field in batch))
+                if args.norm_adv:
+                    shuffled = shuffled._replace(advantages=normalize_per_minibatch(shuffled.advantages, args.minibatch_size))
+                for mb in map(Batch._make, zip(*(field.split(args.minibatch_size) for field in shuffled))):
+                    newlogprob, entropy = agent.log_prob_and_entropy(mb.obs, mb.actions)
+                    newvalue = agent.get_value(mb.obs)
+                    logratio = newlogprob - mb.logprobs
+                    ratio = logratio.exp()
+
+                    pg_loss = torch.max(-mb.advantages * ratio, -mb.advantages * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    if args.clip_vloss:
+                        v_clipped = mb.values + (newvalue - mb.values).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - mb.returns) ** 2, (v_clipped - mb.returns) ** 2).mean()
+                    else:
+                        v_loss = ((newvalue - mb.returns) ** 2).mean()
+                    terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy.mean())  # logged as losses/{name}
+                    loss = terms["policy_loss"] - args.ent_coef * terms["entropy"] + args.vf_coef * terms["value_loss"]
+
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.clip_grad_norm(args.max_grad_norm)  # the gradient's global norm, as nn.utils.clip_grad_norm_
+                    optimizer.step()
+                    loss_terms.append(torch.stack(list(terms.values())).detach())
+                    logratios.append(logratio.detach())
+
+                # KL and clip fraction from the saved log-ratios, not per minibatch: a tenth of its cost
+                if args.target_kl is not None and approx_kl(torch.cat(logratios[epoch_start:])) > args.target_kl:
+                    break
+
+            # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
+            mean_terms = dict(zip(terms, torch.stack(loss_terms).mean(0).tolist()))
+            check_finite("loss", torch.tensor(list(mean_terms.values())), global_step, "is the learning rate too large?")
+            check_finite("weight", optimizer.flat, global_step, "is the learning rate too large?")
+            logratio = torch.cat(logratios)
+            clipfrac = ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item()
+            var_returns = np.var(returns)
+            explained_var = np.nan if var_returns == 0 else 1 - np.var(returns - values) / var_returns
+            sps = int(global_step / (time.time() - start_time))
+            writer.add_scalar("charts/learning_rate", optimizer.lr, global_step)
+            for name, value in mean_terms.items():
+                writer.add_scalar(f"losses/{name}", value, global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl(logratio), global_step)
+            writer.add_scalar("losses/clipfrac", clipfrac, global_step)
+            writer.add_scalar("losses/explained_variance", explained_var, global_step)
+            writer.add_scalar("charts/SPS", sps, global_step)
+            writer.add_scalar("charts/action_std", agent.log_std.detach().exp().mean().item(), global_step)
+            evaluator.maybe_evaluate(policy, global_step, final=iteration == num_iterations, log_std=agent.log_std.detach().numpy())
+            if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
+                last_print = time.time()
+                print(f"step {global_step:>8}/{num_iterations * batch_size} | SPS {sps:>5} | episodes {len(episode_log.returns):>5} "
+                      f"| mean raw return (last 100) {episode_log.recent_mean():8.1f}", flush=True)
+    finally:  # a stopped run keeps what it logged
+        evaluator.close()
+        writer.close()
+        episode_log.close()
+        envs.close()
+
+    if args.save_model:
+        save_agent(os.path.join(run_dir, "agent.pt"), agent.actor,  # the mean; the log std goes in the meta
+                   dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=agent.hidden_sizes, seed=args.seed,
+                        action_space="continuous", log_std=agent.log_std.detach().tolist()))
+    write_summary(run_dir, dict(args=vars(args), global_step=global_step, episodes=len(episode_log.returns),
+                                final_100_mean_return=episode_log.recent_mean(), sps=int(global_step / (time.time() - start_time)),
+                                seconds=time.time() - start_time, **evaluator.summary(), prm_seconds=prm_seconds, **made_by))
+    return run_dir
+
+
+if __name__ == "__main__":
+    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")
