@@ -9,6 +9,8 @@ stopped reproduction resumes where it stopped; a failed run is reported and does
     python reproduce.py --methods ppo sb3-ppo --out-dir results/baseline_vs_sb3
     python reproduce.py --report-only                    # rewrite the report from finished runs
     python reproduce.py --suite sparse                   # sparse and delayed rewards: results/sparse
+    python reproduce.py --suite teacher                  # teacher strength, cost and alpha: results/teacher_study
+    python reproduce.py --suite continuous               # continuous actions, a TD3 teacher: results/continuous
 """
 
 import contextlib
@@ -35,7 +37,7 @@ from common.evaluate import PERIODIC_EVAL_SEED_OFFSET, read_evaluations
 from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, warn
 from common.metrics import (SUMMARY_FILE, episodes_to_solve, final_average, moving_average, read_episodes, stability, steps_to_solve,
                             writable_dir)
-from common.teacher import default_teacher, find_teacher, load_teacher
+from common.teacher import default_teacher, find_teacher, load_critic_teacher, load_teacher
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 
@@ -72,6 +74,7 @@ class Task:
     env_id: str
     reward_mode: str = "dense"
     why: str = ""  # one line on what the task tests, for the report
+    continuous: bool = False  # continuous actions: each method's continuous script (CONTINUOUS_SCRIPTS) and a TD3 critic teacher
 
     @property
     def name(self) -> str:
@@ -90,8 +93,13 @@ SUITES = {
     ),
 }
 SUITES["teacher"] = SUITES["paper"]
+SUITES["continuous"] = (Task("LunarLanderContinuous-v3", why="continuous actions, a TD3 critic teacher: max_a Q(s, a) is Q(s, mu(s)), "
+                             "the teacher's own action", continuous=True),)
+# the continuous-action fork of each script that has one, and the methods it runs (its --score choices)
+CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
+CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
 SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl"),
-                 "teacher": ("ppo", "prm", "pbrs", "kickstart", "jsrl")}
+                 "teacher": ("ppo", "prm", "pbrs", "kickstart", "jsrl"), "continuous": CONTINUOUS_METHODS}
 # The teacher study (LunarLander): rungs of teachers/ladder (one DQN run's snapshots, tested; bad, weak, near the paper's
 # 75% solved rate) beside the shipped teacher, every teacher-using method with each; PRM's alpha swept with the shipped
 # teacher and with the weak rung; PPO alone for --matched-budget-steps, read off at each teacher's cost + the student's steps.
@@ -107,9 +115,10 @@ EVAL_WINDOW = 3  # evaluations (of 10 episodes each) in the student-only moving 
 
 @dataclass
 class Args:
-    suite: Literal["paper", "sparse", "teacher"] = "paper"
-    """the study: paper (Tables 1-2 on LunarLander), sparse (MountainCar, Acrobot and LunarLander with a delayed reward) or
-    teacher (LunarLander: teachers of graded strength, alpha swept, PPO alone at matched budgets)"""
+    suite: Literal["paper", "sparse", "teacher", "continuous"] = "paper"
+    """the study: paper (Tables 1-2 on LunarLander), sparse (MountainCar, Acrobot and LunarLander with a delayed reward),
+    teacher (LunarLander: teachers of graded strength, alpha swept, PPO alone at matched budgets) or continuous
+    (LunarLanderContinuous with a TD3 teacher)"""
     methods: tuple[str, ...] | None = None
     """methods to run: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, sb3-ppo (the SB3 peer, needs the bench extra);
     default: the suite's (paper: all but sb3-ppo; sparse: ppo prm pbrs kickstart jsrl)"""
@@ -190,15 +199,21 @@ def task_teacher(task: Task, args: Args) -> str:
     return args.teacher if args.suite == "paper" else find_teacher(None, task.env_id)
 
 
+def load_task_teacher(task: Task, path: str) -> dict:
+    """The teacher file's metadata, loaded (and so checked) as the kind the task needs: a DQN or a TD3 critic teacher."""
+    return (load_critic_teacher if task.continuous else load_teacher)(path)[1]
+
+
 def task_threshold(task: Task, args: Args) -> float:
     return args.threshold if args.threshold is not None else env_threshold(task.env_id)
 
 
 def make_run(method: str, seed: int, name: str, task: Task, steps: int, task_flags: list, teacher: str | None, alpha: float) -> Run:
     spec = METHODS[method]
-    command = [*spec.command, "--seed", str(seed), "--total-timesteps", str(steps), "--threads", "1", *task_flags]
+    script = CONTINUOUS_SCRIPTS[spec.command[0]] if task.continuous else spec.command[0]
+    command = [script, *spec.command[1:], "--seed", str(seed), "--total-timesteps", str(steps), "--threads", "1", *task_flags]
     teacher = repo_relative(teacher) if spec.uses_teacher else None
-    alpha = alpha if spec.uses_teacher and spec.command[0] == "ppo_prm.py" else None
+    alpha = alpha if spec.uses_teacher and spec.command[0] == "ppo_prm.py" else None  # the continuous fork takes it too
     if spec.uses_teacher:
         command += ([] if alpha is None else ["--alpha", repr(alpha)]) + ["--teacher", teacher]
     if spec.command[0] != "benchmarks/sb3_peers.py":
@@ -858,7 +873,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
 def teacher_info(task: Task, args: Args) -> dict:
     """The task's teacher: its file, its own test (raw return over disjoint-seed episodes) and its cost in env steps."""
     path = task_teacher(task, args)
-    meta = load_teacher(path)[1]
+    meta = load_task_teacher(task, path)
     evaluation = meta.get("evaluation", {})
     cost = meta.get("cost", {}).get("env_steps")
     return dict(path=repo_relative(path), env_id=meta["env_id"], mean=evaluation.get("mean_return", float("nan")),
@@ -1197,9 +1212,13 @@ def check_args(args: Args):
             load_teacher(path)  # the ladder's files: a missing one is refused now, not dozens of runs later
     for task in SUITES[args.suite]:
         task_threshold(task, args)
+        missing = [m for m in args.methods if task.continuous and m not in CONTINUOUS_METHODS]
+        if missing:
+            raise UserError(f"{missing[0]} has no continuous-action script for {task.env_id}; the {args.suite} suite runs "
+                            f"{', '.join(CONTINUOUS_METHODS)}")
         if any(METHODS[m].uses_teacher for m in args.methods):
             path = task_teacher(task, args)
-            teacher_env = load_teacher(path)[1]["env_id"]  # refuse a missing or bad teacher before starting dozens of runs
+            teacher_env = load_task_teacher(task, path)["env_id"]  # refuse a missing or bad teacher before starting dozens of runs
             if teacher_env != task.env_id:
                 raise UserError(f"{path} is a teacher for {teacher_env}, not for {task.env_id}")
 

@@ -85,8 +85,12 @@ def find_teacher(path: str | None, env_id: str) -> str:
         return path
     path = default_teacher(env_id)
     if not os.path.exists(path):
+        import gymnasium as gym
+
         relative = os.path.join("teachers", os.path.basename(path))
-        raise UserError(f"no teacher for {env_id} (looked for {relative}): train one with `python train_teacher.py --env-id {env_id} "
+        with gym.make(env_id) as env:  # only to name the script that trains this env's kind of teacher
+            script = "train_teacher_td3.py" if isinstance(env.action_space, gym.spaces.Box) else "train_teacher.py"
+        raise UserError(f"no teacher for {env_id} (looked for {relative}): train one with `python {script} --env-id {env_id} "
                         f"--save-path {relative}`")
     return path
 

@@ -149,3 +149,22 @@ def test_the_scores_shape_the_reward_and_leave_the_raw_return_raw(tmp_path, scor
 def test_a_dqn_teacher_is_refused_by_the_continuous_prm_in_one_line(capsys):
     code, err = run_in_process(ppo_prm_continuous, ["--teacher", "teachers/LunarLander-v3.pt"], capsys)
     assert code == 2 and "is a DQN teacher (discrete actions), not a TD3 critic teacher" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_tiny_continuous_suite_runs_the_continuous_scripts_with_a_critic_teacher(tmp_path, monkeypatch):
+    import common.teacher
+    import reproduce
+
+    monkeypatch.setattr(common.teacher, "TEACHERS_DIR", str(tmp_path / "teachers"))
+    tiny_critic_teacher(tmp_path / "teachers" / "LunarLanderContinuous-v3.pt")
+    args = reproduce.Args(suite="continuous", seeds=(1,), total_timesteps=1024, workers=2, runs_dir=str(tmp_path / "runs"),
+                          out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
+    reproduce.check_args(args)
+    runs = reproduce.plan_runs(args)
+    assert [r.command[:3] for r in runs] == [["ppo_continuous.py", "--seed", "1"], ["ppo_prm_continuous.py", "--score", "regret"],
+                                             ["ppo_prm_continuous.py", "--score", "pbrs"]]
+    rows = reproduce.main(args)
+    assert len(rows) == 3 and "missing run" not in (tmp_path / "out" / "report.md").read_text()
+    # a method without a continuous script is refused before anything runs
+    with pytest.raises(reproduce.UserError, match="kickstart has no continuous-action script"):
+        reproduce.check_args(reproduce.Args(suite="continuous", methods=("ppo", "kickstart")))
