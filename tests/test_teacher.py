@@ -151,10 +151,14 @@ def test_snapshot_steps_outside_the_run_are_refused(steps, capsys):
 def test_every_shipped_teacher_loads_matches_its_json_and_counts_its_cost(path):
     import json
 
-    q_network, meta = load_teacher(path)
+    from common.checkpoint import load_checkpoint
+    from common.teacher import load_critic_teacher
+
+    critic = load_checkpoint(path, "teacher")["meta"].get("teacher_kind") == "td3"  # a TD3 critic teacher: actor and twin critics
+    _, meta = (load_critic_teacher if critic else load_teacher)(path)
     with open(os.path.splitext(path)[0] + ".json") as f:
         assert json.load(f)["evaluation"] == meta["evaluation"]
     assert meta["evaluation"]["episodes"] == 100 and meta["cost"]["train_env_steps"] == meta["total_timesteps"]
     cost = meta["cost"]
     assert cost["env_steps"] == sum(v for k, v in cost.items() if k != "env_steps")
-    assert os.path.getsize(path) < 400_000
+    assert os.path.getsize(path) < (2_000_000 if critic else 400_000)
