@@ -1000,9 +1000,13 @@ def per_seed(values) -> str:
     return ", ".join(f"{x:.1f}" for x in values)
 
 
-def break_even(ppo_curve: list, target: float) -> int | None:
-    """The first env step at which PPO alone's mean read-off (over seeds) reaches target; None if it never does."""
-    return next((step for step, mean in ppo_curve if mean >= target), None)
+def break_even(ppo_curve: list, target: float) -> tuple:
+    """(first, settled): the first env step at which PPO alone's mean read-off (over seeds, a list of (step, mean)) reaches
+    target, and the step from which it stays at or above it to the curve's end; each None if there is none."""
+    first = next((step for step, mean in ppo_curve if mean >= target), None)
+    below = [k for k, (_, mean) in enumerate(ppo_curve) if not mean >= target]  # NaN (before 3 evaluations) counts as below
+    settled = None if below and below[-1] == len(ppo_curve) - 1 else ppo_curve[below[-1] + 1 if below else 0][0]
+    return first, settled
 
 
 def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, made: dict):
@@ -1090,25 +1094,30 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
                 budget_rows.append(dict(teacher=t["label"], method=m, cost=cost, budget=budget, final=f.mean(), ppo=ppo.mean(), censored=censored))
             lines.append(f"| {t['label']} | {METHODS[m].label} | {fmt_mean_std(f)} | " + " | ".join(cells) + " |")
     if ppo_curve:
-        lines += ["", "Break-even: PPO alone's mean return first reaches each cell's mean final return at the env step below; a "
-                  "teacher costing less than that step minus the student's steps would leave the method ahead in mean at a matched "
-                  "budget (first crossing of the mean curve over seeds; the curve is noisy, so read it to ±20k).", "",
-                  "| teacher | method | final return (mean) | PPO alone reaches it at | break-even teacher cost | teacher's cost (made alone) |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["", "Break-even, in means over seeds: PPO alone's mean return (the matched-budget read-off at every evaluation) "
+                  "first reaches each cell's mean final return at the first step below, and stays at or above it from the second "
+                  "on. Minus the student's steps, these bound the teacher's cost: a teacher cheaper than the first leaves the "
+                  "method ahead in mean at its budget, one dearer than the second leaves PPO alone ahead; in between PPO's noisy "
+                  "curve crosses the value more than once. The P and p above, not these means, say what is significant.", "",
+                  "| teacher | method | final return (mean) | PPO alone first reaches it at | and stays from | teacher cheaper than this: the method ahead "
+                  "| dearer than this: PPO ahead | teacher's cost (made alone) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for t in ordered:
             for m in users:
                 f = finals(m, t["label"], args.alpha)
                 if not len(f):
                     continue
-                step = break_even(ppo_curve, f.mean())
-                at = f"{step:,}" if step is not None else f"> {ppo_curve[-1][0]:,} (not within the runs)"
-                if step is None:
-                    even = f"> {ppo_curve[-1][0] - student_steps:,} (a lower bound)"
-                elif step <= student_steps:
-                    even = "none: PPO alone gets there within the student's own steps"
-                else:
-                    even = f"{step - student_steps:,}"
-                lines.append(f"| {t['label']} | {METHODS[m].label} | {f.mean():.1f} | {at} | {even} | {t['cost']:,} ({t['cost_alone']:,}) |")
+                first, settled = break_even(ppo_curve, f.mean())
+                end = ppo_curve[-1][0]
+
+                def cost_cell(step):  # a break-even step as a teacher cost
+                    if step is None:
+                        return f"> {end - student_steps:,} (PPO alone never there in its {end:,} steps)"
+                    return "none: PPO alone is there within the student's own steps" if step <= student_steps else f"{step - student_steps:,}"
+
+                lines.append(f"| {t['label']} | {METHODS[m].label} | {f.mean():.1f} | {'never' if first is None else f'{first:,}'} "
+                             f"| {'never' if settled is None else f'{settled:,}'} | {cost_cell(first)} | {cost_cell(settled)} "
+                             f"| {t['cost']:,} ({t['cost_alone']:,}) |")
     lines += ["", "![return against total env steps, the teacher's included](budget.png)"]
     # 3. alpha
     sweeps = [(teachers[repo_relative(default_teacher("LunarLander-v3"))], ALPHAS), (teachers[repo_relative(ladder_teacher(WEAK_RUNG))], WEAK_ALPHAS)]

@@ -77,3 +77,11 @@ def test_a_tiny_teacher_study_runs_every_cell_and_writes_its_tables_and_figures(
         assert f"{teacher['cost'] + student_steps:,}" in report
     for figure in ("strength.png", "budget.png", "alpha.png"):
         assert (tmp_path / "out" / figure).stat().st_size > 10_000
+
+
+def test_the_break_even_steps_of_a_noisy_curve():
+    curve = [(10, float("nan")), (20, 5.0), (30, 12.0), (40, 8.0), (50, 15.0), (60, 20.0)]
+    assert reproduce.break_even(curve, 10.0) == (30, 50)  # reached at 30, dips at 40, above for good from 50
+    assert reproduce.break_even(curve, 4.0) == (20, 20)
+    assert reproduce.break_even(curve, 25.0) == (None, None)
+    assert reproduce.break_even(curve, 18.0) == (60, 60)
