@@ -21,6 +21,7 @@ import torch  # noqa: E402
 
 import ppo_baseline  # noqa: E402
 import train_teacher  # noqa: E402
+import train_teacher_td3  # noqa: E402
 from common.checkpoint import provenance  # noqa: E402
 from common.cli import UserError, check_flags, parse_args, run_command  # noqa: E402
 from common.metrics import EpisodeLog, new_run_dir, write_summary  # noqa: E402
@@ -28,8 +29,8 @@ from common.metrics import EpisodeLog, new_run_dir, write_summary  # noqa: E402
 
 @dataclass
 class Args:
-    algo: Literal["ppo", "dqn"] = "ppo"
-    """which SB3 algorithm: ppo (vs ppo_baseline.py) or dqn (vs train_teacher.py)"""
+    algo: Literal["ppo", "dqn", "td3"] = "ppo"
+    """which SB3 algorithm: ppo (vs ppo_baseline.py or ppo_continuous.py), dqn (vs train_teacher.py) or td3 (vs train_teacher_td3.py)"""
     seed: int = 42
     """seed of the run"""
     total_timesteps: int | None = None
@@ -43,18 +44,28 @@ class Args:
     threads: int = 1
     """torch threads of this process"""
     validation: bool = False
-    """dqn only: validate as train_teacher.py does (its --eval-episodes greedy episodes every --eval-interval env steps),
-    with SB3's EvalCallback, so the two do the same work"""
+    """dqn and td3: validate as train_teacher.py / train_teacher_td3.py do (their --eval-episodes greedy episodes every
+    --eval-interval env steps), with SB3's EvalCallback, so the two do the same work"""
 
 
 def make_model(args: Args, env):
-    from stable_baselines3 import DQN, PPO
+    from stable_baselines3 import DQN, PPO, TD3
 
     if args.algo == "ppo":
         ours = ppo_baseline.Args()
         return PPO("MlpPolicy", env, learning_rate=ours.learning_rate, n_steps=ours.num_steps, batch_size=ours.minibatch_size,
                    n_epochs=ours.update_epochs, gamma=ours.gamma, gae_lambda=ours.gae_lambda, clip_range=ours.clip_coef,
                    ent_coef=ours.ent_coef, vf_coef=ours.vf_coef, max_grad_norm=ours.max_grad_norm, seed=args.seed, device="cpu"), ours
+    if args.algo == "td3":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        ours = train_teacher_td3.parse_with_preset(["--env-id", args.env_id])
+        act_dim = env.action_space.shape[0]
+        return TD3("MlpPolicy", env, learning_rate=ours.learning_rate, buffer_size=ours.buffer_size, learning_starts=ours.learning_starts,
+                   batch_size=ours.batch_size, tau=ours.tau, gamma=ours.gamma, train_freq=ours.train_frequency,
+                   gradient_steps=ours.gradient_steps, policy_delay=ours.policy_frequency, target_policy_noise=ours.policy_noise,
+                   target_noise_clip=ours.noise_clip, action_noise=NormalActionNoise(np.zeros(act_dim), np.full(act_dim, ours.exploration_noise)),
+                   policy_kwargs=dict(net_arch=list(ours.hidden_sizes)), seed=args.seed, device="cpu"), ours
     ours = train_teacher.Args()
     return DQN("MlpPolicy", env, learning_rate=ours.learning_rate, buffer_size=ours.buffer_size, learning_starts=ours.learning_starts,
                batch_size=ours.batch_size, gamma=ours.gamma, train_freq=ours.train_frequency, gradient_steps=ours.gradient_steps,
@@ -97,8 +108,8 @@ def main(args: Args):
 
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "threads"))
-    if args.validation and args.algo != "dqn":
-        raise UserError("--validation is for --algo dqn (the PPO runs of the speed benchmark evaluate nothing)")
+    if args.validation and args.algo == "ppo":
+        raise UserError("--validation is for --algo dqn or td3 (the PPO runs of the speed benchmark evaluate nothing)")
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite ppo     # SB3 PPO vs ppo_baseline.py vs ppo_prm.py (paper config)
     python benchmarks/speed.py --suite continuous   # SB3 PPO vs ppo_continuous.py on LunarLanderContinuous-v3
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
+    python benchmarks/speed.py --suite td3 --total-timesteps 20000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
 """
 
 import json
@@ -37,6 +38,9 @@ SUITES = {
     # continuous actions: SB3's PPO on a Box env is a diagonal Gaussian with a state-independent log std, as ours
     "continuous": [("SB3 PPO (continuous)", ["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", "LunarLanderContinuous-v3"]),
                    ("ppo_continuous.py", ["ppo_continuous.py", *NO_EVAL])],
+    # TD3 on LunarLanderContinuous, both validating as train_teacher_td3.py does
+    "td3": [("SB3 TD3 + validation", ["benchmarks/sb3_peers.py", "--algo", "td3", "--env-id", "LunarLanderContinuous-v3", "--validation"]),
+            ("train_teacher_td3.py", ["train_teacher_td3.py", "--test-episodes", "10"])],
     # train_teacher.py validates as it trains (10 greedy episodes every 10k steps, to keep the best network); the peer
     # does the same with SB3's EvalCallback, and plain SB3 DQN (no validation) is measured beside them
     "dqn": [("SB3 DQN + validation", ["benchmarks/sb3_peers.py", "--algo", "dqn", "--validation"]),
@@ -49,9 +53,10 @@ SUITES = {
 
 @dataclass
 class Args:
-    suite: Literal["ppo", "methods", "continuous", "dqn"] = "ppo"
+    suite: Literal["ppo", "methods", "continuous", "dqn", "td3"] = "ppo"
     """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl), continuous
-    (SB3 PPO, ppo_continuous on LunarLanderContinuous) or dqn (SB3 DQN with and without validation, train_teacher)"""
+    (SB3 PPO, ppo_continuous on LunarLanderContinuous), dqn (SB3 DQN with and without validation, train_teacher) or td3 (SB3
+    TD3, train_teacher_td3)"""
     total_timesteps: int = 200_000
     """environment steps of every run"""
     seed: int = 42
