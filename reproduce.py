@@ -756,15 +756,16 @@ def write_runs_csv(rows: list, args: Args):
 
 
 def header_lines(title: str, grid: str, raw_note: str, std_note: str, rows: list, runs: list, finished: list, args: Args,
-                 grid_seconds: float | None, made: dict) -> list:
-    """A report's opening: what made it, when, how long, on what; then every run that is missing and why."""
+                 grid_seconds: float | None, made: dict, timed: list | None = None) -> list:
+    """A report's opening: what made it, when, how long (over the runs in timed, default all finished), on what; then every
+    run that is missing and why."""
     lines = [
         f"# {title}",
         "",
         f"- command: `{made['command']}`",
         f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
         f"- grid: {grid}",
-        wall_time_line(grid_seconds, finished, args),
+        wall_time_line(grid_seconds, finished if timed is None else timed, args),
         f"- every return below is the raw environment return{raw_note}",
         f"- ± is the sample standard deviation over seeds (ddof=1){std_note}",
         "- the runs were made by code version(s): " + ", ".join(sorted({f"`{r['code_version']}`" for r in rows})),
@@ -1048,7 +1049,11 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
             f"seeds {', '.join(map(str, args.seeds))}")
     lines = header_lines("StepScorer: is PRM worth its teacher?", grid, " of the student acting alone (10-episode evaluations); shaped "
                          "rewards are never scores", "; P is P(X > Y) over runs and p the exact two-sided Mann-Whitney p (5 against 5: "
-                         "at least 0.008)", rows, runs, finished, args, grid_seconds, made)
+                         "at least 0.008)", rows, runs, finished, args, grid_seconds, made,
+                         timed=[r for r in finished if r.name.startswith("teacher_study/")])
+    lines.insert(5, f"- its {sum(r.name.startswith('teacher_study/') for r in runs)} own runs are under `teacher_study/`; the other "
+                 f"{sum(not r.name.startswith('teacher_study/') for r in runs)} cells are the paper grid's runs (PPO, and the shipped "
+                 "teacher at alpha 1), reused as they are")
     lines += ["", "## The teachers", "",
               "Rungs of one DQN run (`teachers/ladder/`, each the online network at that step, tested on 100 disjoint-seed episodes) "
               "and the shipped teacher (a separate 500k run, its best validated network). **Cost** counts every env step up to the "
