@@ -1153,7 +1153,8 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
 
     def ppo_band(ax, label):
         if len(ppo200):
-            ax.axhspan(ppo200.mean() - ppo200.std(ddof=1), ppo200.mean() + ppo200.std(ddof=1), color=COLORS["ppo"], alpha=0.15)
+            std = ppo200.std(ddof=1) if len(ppo200) > 1 else 0.0
+            ax.axhspan(ppo200.mean() - std, ppo200.mean() + std, color=COLORS["ppo"], alpha=0.15)
             ax.axhline(ppo200.mean(), color=COLORS["ppo"], label=label)
 
     # strength

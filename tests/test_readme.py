@@ -46,7 +46,8 @@ def shrunk(command: str, scratch: str):
         extra = ["--total-timesteps", "1500", "--learning-starts", "500", "--eval-interval", "1000", "--eval-episodes", "1",
                  "--test-episodes", "2", "--runs-dir", runs, "--save-path", os.path.join(scratch, "teacher.pt")]
     elif script == "reproduce.py":
-        extra = ["--seeds", "1", "--total-timesteps", "256", "--bootstrap-resamples", "100", "--runs-dir", runs, "--out-dir", out]
+        extra = ["--seeds", "1", "--total-timesteps", "256", "--matched-budget-steps", "512", "--bootstrap-resamples", "100",
+                 "--runs-dir", runs, "--out-dir", out]
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1"]
     elif script == "-m common.evaluate":
