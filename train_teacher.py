@@ -21,7 +21,6 @@ import copy
 import json
 import os
 import random
-import sys
 import time
 from dataclasses import dataclass
 
@@ -30,7 +29,8 @@ import torch
 import torch.nn.functional as F
 
 from common.checkpoint import provenance
-from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command, warn
+from common import cli
+from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
 from common.metrics import EpisodeLog, new_run_dir, write_summary
@@ -120,23 +120,9 @@ PRESETS = {
 }
 
 
-def env_id_in(argv: list) -> str:
-    """The --env-id given on the command line (tyro's spellings), else the default."""
-    for i, arg in enumerate(argv):
-        if arg in ("--env-id", "--env_id") and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith(("--env-id=", "--env_id=")):
-            return arg.split("=", 1)[1]
-    return Args.env_id
-
-
 def parse_with_preset(argv=None) -> Args:
-    """The flags, with --env-id's preset as their defaults; an env without one gets the LunarLander settings, said in one line."""
-    argv = sys.argv[1:] if argv is None else argv
-    env_id = env_id_in(argv)
-    if env_id not in PRESETS and "--evaluate" not in argv and not any(a.startswith("--evaluate=") for a in argv):
-        warn(f"no tuned preset for {env_id} (there are: {', '.join(PRESETS)}); its flags default to LunarLander's settings")
-    return parse_args(Args, argv, default=Args(env_id=env_id, **PRESETS.get(env_id, {})))
+    """The flags, with --env-id's PRESETS entry as their defaults."""
+    return cli.parse_with_preset(Args, PRESETS, argv)
 
 
 def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> float:

@@ -18,7 +18,6 @@ import copy
 import json
 import os
 import random
-import sys
 import time
 from dataclasses import dataclass
 
@@ -27,7 +26,8 @@ import torch
 import torch.nn.functional as F
 
 from common.checkpoint import provenance
-from common.cli import UserError, check_finite, check_flags, parse_args, raise_if_stopped, run_command, warn
+from common import cli
+from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
 from common.metrics import EpisodeLog, new_run_dir, write_summary
@@ -105,21 +105,9 @@ PRESETS = {
 }
 
 
-def env_id_in(argv: list) -> str:
-    for i, arg in enumerate(argv):
-        if arg in ("--env-id", "--env_id") and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith(("--env-id=", "--env_id=")):
-            return arg.split("=", 1)[1]
-    return Args.env_id
-
-
 def parse_with_preset(argv=None) -> Args:
-    argv = sys.argv[1:] if argv is None else argv
-    env_id = env_id_in(argv)
-    if env_id not in PRESETS and not any(a == "--evaluate" or a.startswith("--evaluate=") for a in argv):
-        warn(f"no tuned preset for {env_id} (there are: {', '.join(PRESETS)}); its flags default to LunarLanderContinuous's settings")
-    return parse_args(Args, argv, default=Args(env_id=env_id, **PRESETS.get(env_id, {})))
+    """The flags, with --env-id's PRESETS entry as their defaults."""
+    return cli.parse_with_preset(Args, PRESETS, argv)
 
 
 class ReplayBuffer:

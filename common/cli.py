@@ -53,6 +53,26 @@ def parse_args(args_cls, argv=None, default=None):
         exit_with_error(message or " ".join(lines) or "could not parse the command line", 2)
 
 
+def env_id_in(argv: list, default: str) -> str:
+    """The --env-id given on the command line (tyro's spellings), else default."""
+    for i, arg in enumerate(argv):
+        if arg in ("--env-id", "--env_id") and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(("--env-id=", "--env_id=")):
+            return arg.split("=", 1)[1]
+    return default
+
+
+def parse_with_preset(args_cls, presets: dict, argv=None):
+    """The flags, with --env-id's preset (presets[env_id], a dict of field values) as their defaults; an env without one
+    keeps args_cls's own defaults, said in one line (not when only --evaluate is asked for)."""
+    argv = sys.argv[1:] if argv is None else argv
+    env_id = env_id_in(argv, args_cls.env_id)
+    if env_id not in presets and not any(a == "--evaluate" or a.startswith("--evaluate=") for a in argv):
+        warn(f"no tuned preset for {env_id} (there are: {', '.join(presets)}); its flags default to {args_cls.env_id}'s settings")
+    return parse_args(args_cls, argv, default=args_cls(env_id=env_id, **presets.get(env_id, {})))
+
+
 def check_flags(args, positive=(), non_negative=(), unit_interval=()):
     """UserError for the first flag out of its range; every float flag must be finite (None passes)."""
     for name, value in vars(args).items():
