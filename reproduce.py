@@ -572,6 +572,10 @@ def mann_whitney_exact_p(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean(extreme))
 
 
+def per_seed(values) -> str:
+    return ", ".join(f"{x:.1f}" for x in values)
+
+
 def fmt_ci(low: float, high: float, digits: int = 2) -> str:
     """[low, high]; one that has shrunk to a point says so: the resamples could not vary (every run of one
     method above every run of the other, say), so it is no measure of uncertainty."""
@@ -741,7 +745,7 @@ def student_alone_section(methods: list, by_method: dict, finished: list, args: 
         iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
         lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
                      f"| {fmt_eval_solve(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
-                     f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {versus(finals, m, 'prm', args.bootstrap_resamples)} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                     f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {versus(finals, m, 'prm', args.bootstrap_resamples)} | {per_seed(finals[m])} "
                      f"| {np.mean([r['eval_env_steps'] for r in rs]):,.0f} |")
     plot_student_alone(evaluated, finished, args, os.path.join(args.out_dir, "student_alone.png"))
     lines += ["", "![student alone](student_alone.png)"]
@@ -756,15 +760,16 @@ def write_runs_csv(rows: list, args: Args):
 
 
 def header_lines(title: str, grid: str, raw_note: str, std_note: str, rows: list, runs: list, finished: list, args: Args,
-                 grid_seconds: float | None, made: dict, timed: list | None = None) -> list:
-    """A report's opening: what made it, when, how long (over the runs in timed, default all finished), on what; then every
-    run that is missing and why."""
+                 grid_seconds: float | None, made: dict, timed: list | None = None, notes: tuple = ()) -> list:
+    """A report's opening: what made it, when, the grid (and notes on it), how long (over the runs in timed, default all
+    finished), on what; then every run that is missing and why."""
     lines = [
         f"# {title}",
         "",
         f"- command: `{made['command']}`",
         f"- date: {datetime.date.today().isoformat()}, code version: `{made['code_version']}`",
         f"- grid: {grid}",
+        *(f"- {note}" for note in notes),
         wall_time_line(grid_seconds, finished if timed is None else timed, args),
         f"- every return below is the raw environment return{raw_note}",
         f"- ± is the sample standard deviation over seeds (ddof=1){std_note}",
@@ -844,7 +849,7 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
             poi, (plo, phi) = probability_of_improvement(finals, baseline, args.bootstrap_resamples)
             poi_text, p_text = f"{poi:.2f} {fmt_ci(plo, phi)}", f"{mann_whitney_exact_p(finals, baseline):.3f}"
         lines.append(f"| {METHODS[m].label}{' †' if METHODS[m].teacher_acts else ''} | {iqm:.1f} {fmt_ci(lo, hi, 1)} | {poi_text} | {p_text} "
-                     f"| {', '.join(f'{x:.1f}' for x in finals)} |")
+                     f"| {per_seed(finals)} |")
     lines += student_alone_section(methods, by_method, finished, args)
     lines += ["", "## Sample cost", ""]
     if teacher_cost_note:
@@ -874,7 +879,12 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
 def teacher_info(task: Task, args: Args) -> dict:
     """The task's teacher: its file, its own test (raw return over disjoint-seed episodes) and its cost in env steps."""
     path = task_teacher(task, args)
-    meta = load_task_teacher(task, path)
+    return describe_teacher(path, load_task_teacher(task, path))
+
+
+def describe_teacher(path: str, meta: dict) -> dict:
+    """A teacher file's test (mean, std, episodes, solved rate), its cost in env steps (its training steps, marked a bound,
+    where the file records no cost) and the command that made it."""
     evaluation = meta.get("evaluation", {})
     cost = meta.get("cost", {}).get("env_steps")
     return dict(path=repo_relative(path), env_id=meta["env_id"], mean=evaluation.get("mean_return", float("nan")),
@@ -971,7 +981,7 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
             iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
             lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
                          f"| {fmt_eval_solve(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
-                         f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {', '.join(f'{x:.1f}' for x in finals[m])} "
+                         f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {per_seed(finals[m])} "
                          f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
                          f"| {rs[0]['env_steps_with_teacher']:,} |")
         if "prm" in finals:
@@ -992,13 +1002,8 @@ def study_teacher_info(path: str) -> dict:
     rung, the earlier rungs' tests included); alone: without the other rungs' tests, what making this one teacher took."""
     meta = load_teacher(path)[1]
     cost = meta["cost"]
-    return dict(label=teacher_label(path), path=repo_relative(path), mean=meta["evaluation"]["mean_return"], std=meta["evaluation"]["std_return"],
-                solved_rate=meta["evaluation"]["solved_rate"], train_steps=cost["train_env_steps"], cost=int(cost["env_steps"]),
-                cost_alone=int(cost["env_steps"] - cost.get("snapshot_test_env_steps", 0)), command=meta.get("command", "unknown"))
-
-
-def per_seed(values) -> str:
-    return ", ".join(f"{x:.1f}" for x in values)
+    return dict(describe_teacher(path, meta), label=teacher_label(path), train_steps=cost["train_env_steps"],
+                cost_alone=int(cost["env_steps"] - cost.get("snapshot_test_env_steps", 0)))
 
 
 def break_even(ppo_curve: list, target: float) -> tuple:
@@ -1050,10 +1055,10 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
     lines = header_lines("StepScorer: is PRM worth its teacher?", grid, " of the student acting alone (10-episode evaluations); shaped "
                          "rewards are never scores", "; P is P(X > Y) over runs and p the exact two-sided Mann-Whitney p (5 against 5: "
                          "at least 0.008)", rows, runs, finished, args, grid_seconds, made,
-                         timed=[r for r in finished if r.name.startswith("teacher_study/")])
-    lines.insert(5, f"- its {sum(r.name.startswith('teacher_study/') for r in runs)} own runs are under `teacher_study/`; the other "
-                 f"{sum(not r.name.startswith('teacher_study/') for r in runs)} cells are the paper grid's runs (PPO, and the shipped "
-                 "teacher at alpha 1), reused as they are")
+                         timed=[r for r in finished if r.name.startswith("teacher_study/")],
+                         notes=(f"its {sum(r.name.startswith('teacher_study/') for r in runs)} own runs are under `teacher_study/`; the "
+                                f"other {sum(not r.name.startswith('teacher_study/') for r in runs)} cells are the paper grid's runs (PPO, "
+                                "and the shipped teacher at alpha 1), reused as they are",))
     lines += ["", "## The teachers", "",
               "Rungs of one DQN run (`teachers/ladder/`, each the online network at that step, tested on 100 disjoint-seed episodes) "
               "and the shipped teacher (a separate 500k run, its best validated network). **Cost** counts every env step up to the "
@@ -1096,7 +1101,7 @@ def write_teacher_report(runs: list, args: Args, grid_seconds: float | None, mad
                 budget = student_steps + cost
                 ppo, censored = ppo_at(budget)
                 cells += [f"{'≥' if censored else ''}{budget:,}", fmt_mean_std(ppo), versus({m: f, "ppo": ppo}, m, "ppo", args.bootstrap_resamples)]
-                budget_rows.append(dict(teacher=t["label"], method=m, cost=cost, budget=budget, final=f.mean(), ppo=ppo.mean(), censored=censored))
+            budget_rows.append(dict(teacher=t["label"], method=m, budget=student_steps + t["cost"], final=f.mean()))  # for the figure
             lines.append(f"| {t['label']} | {METHODS[m].label} | {fmt_mean_std(f)} | " + " | ".join(cells) + " |")
     if ppo_curve:
         lines += ["", "Break-even, in means over seeds: PPO alone's mean return (the matched-budget read-off at every evaluation) "
@@ -1157,6 +1162,13 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
             ax.axhspan(ppo200.mean() - std, ppo200.mean() + std, color=COLORS["ppo"], alpha=0.15)
             ax.axhline(ppo200.mean(), color=COLORS["ppo"], label=label)
 
+    def finish(fig, ax, name):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(os.path.join(args.out_dir, name), dpi=100)
+        plt.close(fig)
+
     # strength
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for m in users:
@@ -1167,11 +1179,7 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
     ax.set_xlabel("teacher's test return (100 episodes)")
     ax.set_ylabel("student-alone final return")
     ax.set_title(f"final return after {student_steps // 1000}k student steps, mean ± sample std over seeds", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out_dir, "strength.png"), dpi=100)
-    plt.close(fig)
+    finish(fig, ax, "strength.png")
     # budget
     fig, ax = plt.subplots(figsize=(8, 4.8))
     if long_evals:
@@ -1180,7 +1188,7 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
         keep = np.isfinite(curves[0])
         plot_band(ax, steps[keep], [c[keep] for c in curves], "ppo")
     for m in users:
-        points = [r for r in budget_rows if r["method"] == m and r["cost"] == next(t["cost"] for t in ordered if t["label"] == r["teacher"])]
+        points = [r for r in budget_rows if r["method"] == m]
         if points:
             values = [finals(m, r["teacher"], args.alpha) for r in points]
             errorbar(ax, [r["budget"] for r in points], values, color=COLORS.get(m), linestyle="none", label=f"{METHODS[m].label} (teacher's cost + {student_steps // 1000}k)")
@@ -1191,11 +1199,7 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
     ax.set_ylabel("student-alone return")
     ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
     ax.set_title(f"PPO alone (mean of its last {EVAL_WINDOW} evaluations, ± sample std) against the methods at their budgets", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out_dir, "budget.png"), dpi=100)
-    plt.close(fig)
+    finish(fig, ax, "budget.png")
     # alpha
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for (t, alphas), color in zip(sweeps, ("tab:orange", "tab:olive")):
@@ -1205,11 +1209,7 @@ def plot_teacher_study(ordered, users, finals, ppo200, long_evals, budget_rows, 
     ax.set_xlabel("alpha (reward r - alpha * regret)")
     ax.set_ylabel("student-alone final return")
     ax.set_title("PRM's sensitivity to alpha, mean ± sample std over seeds", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out_dir, "alpha.png"), dpi=100)
-    plt.close(fig)
+    finish(fig, ax, "alpha.png")
 
 
 def check_args(args: Args):

@@ -141,15 +141,15 @@ def check_args(args: Args):
         raise UserError(f"--hidden-sizes must be positive whole numbers, not {args.hidden_sizes}")
 
 
-def scaler(space):
-    """Maps actions in [-1, 1] to the env's box."""
-    low, high = space.low.astype(np.float32), space.high.astype(np.float32)
+def scaler(low, high):
+    """Maps actions in [-1, 1] to the box [low, high] (the env's, as a teacher's meta records it)."""
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
     return lambda action: low + (np.asarray(action, np.float32) + 1.0) * 0.5 * (high - low)
 
 
 def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, spent: dict, **evaluation_notes) -> dict:
     """Test the greedy actor on --test-episodes disjoint-seed episodes, then save the teacher with its meta (and a JSON)."""
-    to_env = scaler(SameStepEnvs(args.env_id, 1, continuous=True).single_action_space)
+    to_env = scaler(about["action_low"], about["action_high"])
     returns, lengths = evaluate_policy(lambda obs: to_env(teacher.actor(obs)[0].detach().numpy()), args.env_id, args.test_episodes,
                                        EVAL_SEED_OFFSET)
     evaluation = {**summarize_returns(returns, args.env_id), "seeds": f"{EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + args.test_episodes - 1}",
@@ -165,7 +165,7 @@ def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, sp
 
 def evaluate_file(path: str, episodes: int):
     teacher, meta = load_critic_teacher(path)
-    to_env = scaler(SameStepEnvs(meta["env_id"], 1, continuous=True).single_action_space)
+    to_env = scaler(meta["action_low"], meta["action_high"])
     returns, _ = evaluate_policy(lambda obs: to_env(teacher.actor(obs)[0].numpy()), meta["env_id"], episodes, EVAL_SEED_OFFSET)
     result = summarize_returns(returns, meta["env_id"])
     print(json.dumps({"teacher": path, "env_id": meta["env_id"], **result}))
@@ -183,7 +183,7 @@ def main(args: Args):
     torch.set_flush_denormal(True)  # as train_teacher.py: subnormal Adam moments of dead ReLU units are ~5x slower
     envs = SameStepEnvs(args.env_id, 1, continuous=True)
     obs_dim, act_dim = envs.obs_dim, envs.single_action_space.shape[0]
-    to_env = scaler(envs.single_action_space)
+    to_env = scaler(envs.single_action_space.low, envs.single_action_space.high)
 
     from torch.utils.tensorboard import SummaryWriter
 

@@ -80,9 +80,11 @@ class StudentEvaluator:
             logits = policy(obs.numpy())[0]
             return int((logits + self.rng.gumbel(size=logits.shape)).argmax())
 
+        std = None if log_std is None else np.exp(log_std)  # once an evaluation, not once a step
+
         def act_continuous(obs):  # a sample of the Gaussian policy (evaluate_policy clips it to the bounds)
             mean = policy(obs.numpy())[0]
-            return (mean + np.exp(log_std) * self.rng.standard_normal(mean.shape)).astype(np.float32)
+            return (mean + std * self.rng.standard_normal(mean.shape)).astype(np.float32)
 
         returns, lengths = evaluate_policy(act if log_std is None else act_continuous, self.env_id, self.episodes, PERIODIC_EVAL_SEED_OFFSET)
         self.env_steps += int(lengths.sum())

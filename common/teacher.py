@@ -38,7 +38,7 @@ class QNetwork(nn.Module):
 
 
 class TD3Actor(nn.Module):
-    """Observation -> a deterministic action in [-1, 1]^act_dim (a ReLU MLP, then tanh); scale_action maps it to the env's box."""
+    """Observation -> a deterministic action in [-1, 1]^act_dim (a ReLU MLP, then tanh), the env's box scaled."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes=(400, 300)):
         super().__init__()
@@ -95,20 +95,32 @@ def find_teacher(path: str | None, env_id: str) -> str:
     return path
 
 
-def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None):
-    """(frozen QNetwork in eval mode, metadata); UserError in one line if the file does not fit."""
+# how a loader names the kind of teacher a file holds, and the kind it wanted
+FOUND = {"dqn": "a DQN teacher (discrete actions)", "td3": "a td3 teacher (a critic, continuous actions)"}
+WANTED = {"dqn": "a DQN teacher (discrete actions)", "td3": "a TD3 critic teacher (continuous actions)"}
+
+
+def load_kind(path: str, kind: str, network_cls, env_id: str | None, obs_dim: int | None, n_actions: int | None):
+    """(frozen network_cls in eval mode, metadata) from a teacher file of the given teacher_kind (a file without one is
+    a DQN teacher); UserError in one line if the file is of the other kind or does not fit."""
     payload = load_checkpoint(path, "teacher")
     meta = payload["meta"]
-    if meta.get("teacher_kind", "dqn") != "dqn":
-        raise UserError(f"{path} is a {meta.get('teacher_kind')} teacher (a critic, continuous actions), not a DQN teacher (discrete actions)")
+    found = meta.get("teacher_kind", "dqn")
+    if found != kind:
+        raise UserError(f"{path} is {FOUND.get(found, f'a {found} teacher')}, not {WANTED[kind]}")
     check_network_meta(meta, path, REQUIRED_META)
     if env_id is not None:
         check_env_match(meta, path, "teacher", env_id, obs_dim, n_actions)
     with torch.random.fork_rng(devices=[]):  # its random init is overwritten: it must not move the caller's RNG
-        q_network = QNetwork(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
-    load_weights(q_network, payload, path, probe_dim=meta["obs_dim"])
-    q_network.eval().requires_grad_(False)
-    return q_network, meta
+        network = network_cls(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
+    load_weights(network, payload, path, probe_dim=meta["obs_dim"])
+    network.eval().requires_grad_(False)
+    return network, meta
+
+
+def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None):
+    """(frozen QNetwork in eval mode, metadata); UserError in one line if the file does not fit."""
+    return load_kind(path, "dqn", QNetwork, env_id, obs_dim, n_actions)
 
 
 def save_critic_teacher(path: str, teacher: CriticTeacher, meta: dict):
@@ -120,15 +132,4 @@ def save_critic_teacher(path: str, teacher: CriticTeacher, meta: dict):
 def load_critic_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, act_dim: int | None = None):
     """(frozen CriticTeacher in eval mode, metadata) from a file of train_teacher_td3.py; UserError in one line if it does not fit.
     Its meta's n_actions is the action vector's size."""
-    payload = load_checkpoint(path, "teacher")
-    meta = payload["meta"]
-    if meta.get("teacher_kind", "dqn") != "td3":
-        raise UserError(f"{path} is a DQN teacher (discrete actions), not a TD3 critic teacher (continuous actions)")
-    check_network_meta(meta, path, REQUIRED_META)
-    if env_id is not None:
-        check_env_match(meta, path, "teacher", env_id, obs_dim, act_dim)
-    with torch.random.fork_rng(devices=[]):
-        teacher = CriticTeacher(meta["obs_dim"], meta["n_actions"], meta["hidden_sizes"])
-    load_weights(teacher, payload, path, probe_dim=meta["obs_dim"])
-    teacher.eval().requires_grad_(False)
-    return teacher, meta
+    return load_kind(path, "td3", CriticTeacher, env_id, obs_dim, act_dim)
