@@ -75,6 +75,7 @@ class Task:
     reward_mode: str = "dense"
     why: str = ""  # one line on what the task tests, for the report
     continuous: bool = False  # continuous actions: each method's continuous script (CONTINUOUS_SCRIPTS) and a TD3 critic teacher
+    threshold: float | None = None  # the raw return counted as solved, for an env with no reward_threshold
 
     @property
     def name(self) -> str:
@@ -94,7 +95,9 @@ SUITES = {
 }
 SUITES["teacher"] = SUITES["paper"]
 SUITES["continuous"] = (Task("LunarLanderContinuous-v3", why="continuous actions, a TD3 critic teacher: max_a Q(s, a) is Q(s, mu(s)), "
-                             "the teacher's own action", continuous=True),)
+                             "the teacher's own action", continuous=True),
+                      Task("Pendulum-v1", why="continuous and fast, a second task: swing up and hold, every step costs", continuous=True,
+                           threshold=-200.0))  # no reward_threshold: -200 is ours, about where TD3 and SAC end
 # the continuous-action fork of each script that has one, and the methods it runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
@@ -205,7 +208,9 @@ def load_task_teacher(task: Task, path: str) -> dict:
 
 
 def task_threshold(task: Task, args: Args) -> float:
-    return args.threshold if args.threshold is not None else env_threshold(task.env_id)
+    if args.threshold is not None:
+        return args.threshold
+    return task.threshold if task.threshold is not None else env_threshold(task.env_id)
 
 
 def make_run(method: str, seed: int, name: str, task: Task, steps: int, task_flags: list, teacher: str | None, alpha: float) -> Run:
@@ -893,6 +898,10 @@ def describe_teacher(path: str, meta: dict) -> dict:
                 cost_is_bound=cost is None, command=meta.get("command", "unknown"))
 
 
+def fmt_rate(rate: float | None) -> str:
+    return "–" if rate is None else f"{rate:.2f}"
+
+
 def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dict, path: str):
     """One column per task: the student alone (top) and the training episodes' raw return (bottom), by env steps."""
     plt = pyplot()
@@ -947,13 +956,15 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                          "are never scores", "; `>` marks a time to solve censored at the run's steps (a lower bound)", rows, runs,
                          finished, args, grid_seconds, made)
     lines += ["", "## The tasks and their teachers", "",
-              "Each teacher was trained by `train_teacher.py` (DQN) and tested greedily on its own disjoint-seed episodes. "
+              "Each teacher was trained by " + ("`train_teacher_td3.py` (TD3)" if any(t.continuous for t in tasks) else "`train_teacher.py` (DQN)")
+              + " and tested greedily on its own disjoint-seed episodes; its solved rate is against the env's reward_threshold (– "
+              "where the env has none). "
               "Its cost counts every env step it took: training, validation and test.", "",
               "| task | what it tests | solved at | teacher | teacher's test return | teacher solved rate | teacher's env steps | made by |",
               "|---|---|---|---|---|---|---|---|"]
     for task in tasks:
         t = teachers.get(task.name)
-        teacher_cells = (f"`{t['path']}` | {t['mean']:.1f} ± {t['std']:.1f} ({t['episodes']} episodes) | {t['solved_rate']} "
+        teacher_cells = (f"`{t['path']}` | {t['mean']:.1f} ± {t['std']:.1f} ({t['episodes']} episodes) | {fmt_rate(t['solved_rate'])} "
                          f"| {'≥' if t['cost_is_bound'] else ''}{t['cost']:,} | `{t['command']}`") if t else "– | – | – | – | –"
         lines.append(f"| {task.name} | {task.why} | {task_threshold(task, args):g} | {teacher_cells} |")
     if any(t.reward_mode == "delayed" for t in tasks) and teachers:
@@ -984,6 +995,13 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                          f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {per_seed(finals[m])} "
                          f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
                          f"| {rs[0]['env_steps_with_teacher']:,} |")
+        lines += ["", f"The main report's metrics 1-3, on the training episodes' raw return ({args.window}-episode moving average "
+                  f"reaching {task_threshold(task, args):g}; `>` censored at the run's end), and speed:", "",
+                  "| method | env steps to solve | episodes to solve | final avg raw return (last 100) | stability | SPS (mean) |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {METHODS[m].label}{' †' if METHODS[m].teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} "
+                  f"| {fmt_solve(rs)} | {fmt_mean_std([r['final_100_return'] for r in rs])} | {fmt_mean_std([r['stability'] for r in rs])} "
+                  f"| {np.mean([r['sps'] for r in rs if r['sps']]):.0f} |" for m, rs in by_method.items()]
         if "prm" in finals:
             others = [m for m in finals if m != "prm"]
             lines += ["", "PRM against each, on the student-alone final return: "

@@ -49,3 +49,42 @@ def test_each_loader_refuses_the_other_kind_of_teacher_in_one_line(td3_teacher):
     with pytest.raises(UserError, match="is a DQN teacher .*not a TD3 critic teacher") as e:
         load_critic_teacher(DEFAULT_TEACHER)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("policy_frequency", [2, 3])
+def test_the_actor_updates_once_every_policy_frequency_critic_updates(tmp_path, monkeypatch, policy_frequency):
+    made = []
+
+    class CountingAdam(train_teacher_td3.FlatAdam):
+        def __init__(self, module, **kwargs):
+            super().__init__(module, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(train_teacher_td3, "FlatAdam", CountingAdam)
+    args = train_teacher_td3.parse_with_preset(["--env-id", "Pendulum-v1", "--total-timesteps", "160", "--learning-starts", "60",
+                                                "--eval-interval", "1000", "--eval-episodes", "1", "--test-episodes", "1",
+                                                "--hidden-sizes", "8", "--batch-size", "16", "--policy-frequency", str(policy_frequency),
+                                                "--runs-dir", str(tmp_path), "--run-name", "td3", "--progress-interval", "1e9"])
+    train_teacher_td3.main(args)
+    actor_adam, critic_adam = made
+    assert critic_adam.steps.item() == 100  # one critic update a step after the 60 random ones
+    assert actor_adam.steps.item() == 100 // policy_frequency
+
+
+def test_the_in_place_relus_give_the_same_losses_and_gradients_as_plain_ones():
+    torch.manual_seed(0)
+    in_place = CriticTeacher(5, 2, (16, 12))
+    plain = CriticTeacher(5, 2, (16, 12))
+    plain.load_state_dict(in_place.state_dict())
+    for module in plain.modules():
+        if isinstance(module, torch.nn.ReLU):
+            module.inplace = False
+    assert any(isinstance(m, torch.nn.ReLU) and m.inplace for m in in_place.modules())
+    obs, actions = torch.randn(32, 5), torch.rand(32, 2) * 2 - 1
+    for teacher in (in_place, plain):  # a critic loss and an actor loss through the critic, as train_teacher_td3.py has them
+        q1, q2 = teacher.critic(obs, actions)
+        ((q1 - 1.0) ** 2 + (q2 - 1.0) ** 2).mean().backward()
+        teacher.critic.q1(torch.cat([obs, teacher.actor(obs)], -1)).mean().backward()
+    for a, b in zip(in_place.parameters(), plain.parameters()):
+        assert torch.equal(a.grad, b.grad)
+    torch.testing.assert_close(in_place(obs), plain(obs), rtol=0, atol=0)
