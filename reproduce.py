@@ -94,13 +94,14 @@ SUITES = {
     ),
 }
 SUITES["teacher"] = SUITES["paper"]
-SUITES["continuous"] = (Task("LunarLanderContinuous-v3", why="continuous actions, a TD3 critic teacher: max_a Q(s, a) is Q(s, mu(s)), "
+SUITES["continuous"] = (Task("LunarLanderContinuous-v3", why="continuous actions, a TD3 critic teacher: the max over actions is taken as Q(s, mu(s)), "
                              "the teacher's own action", continuous=True),
                       Task("Pendulum-v1", why="continuous and fast, a second task: swing up and hold, every step costs", continuous=True,
                            threshold=-200.0))  # no reward_threshold: -200 is ours, about where TD3 and SAC end
 # the continuous-action fork of each script that has one, and the methods it runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
+CONTINUOUS_LABELS = {"prm": "PPO + PRM (regret, max from Q(s, mu(s)))", "pbrs": "PBRS, Phi(s) = Q(s, mu(s))"}
 SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart", "jsrl"), "continuous": CONTINUOUS_METHODS}
 # The teacher study (LunarLander): rungs of teachers/ladder (one DQN run's snapshots, tested; bad, weak, near the paper's
@@ -651,12 +652,12 @@ def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.
     return ", ".join(("" if r[solved_key] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
 
 
-def plot_band(ax, x, curves: list, method: str):
-    """Mean ± sample std over seeds of curves sampled at x."""
+def plot_band(ax, x, curves: list, method: str, label: str | None = None):
+    """Mean ± sample std over seeds of curves sampled at x (labelled as the method, or label)."""
     stacked = np.stack(curves)
     mean, std = stacked.mean(0), (stacked.std(0, ddof=1) if len(stacked) > 1 else np.zeros(stacked.shape[1]))
     color = COLORS.get(method)  # a method without a colour of its own gets matplotlib's next one
-    line, = ax.plot(x, mean, color=color, label=METHODS[method].label)
+    line, = ax.plot(x, mean, color=color, label=label or METHODS[method].label)
     ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
 
 
@@ -675,11 +676,11 @@ def by_step_curve(episodes: dict, args: Args, grid: np.ndarray, ma: np.ndarray) 
     return np.interp(grid, episodes["global_step"][args.window - 1:], ma, left=np.nan)
 
 
-def plot_student_alone_band(ax, method_runs: list, method: str, args: Args):
+def plot_student_alone_band(ax, method_runs: list, method: str, args: Args, label: str | None = None):
     """Mean ± sample std over the runs of their student-only evaluation returns, by env steps."""
     curves = [c for c in (read_evaluations(run.folder(args.runs_dir)) for run in method_runs) if c]
     if curves and len({tuple(c) for c in curves}) == 1:  # the same evaluation steps in every run
-        plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method)
+        plot_band(ax, np.array(sorted(curves[0])), [np.array([c[s].mean() for s in sorted(c)]) for c in curves], method, label)
 
 
 def plot_curves(methods: list, runs: list, args: Args, path: str):
@@ -898,6 +899,11 @@ def describe_teacher(path: str, meta: dict) -> dict:
                 cost_is_bound=cost is None, command=meta.get("command", "unknown"))
 
 
+def method_label(method: str, task: Task) -> str:
+    """A method's name in a task's tables and figures: with a critic teacher, the max over actions is Q(s, mu(s))."""
+    return CONTINUOUS_LABELS.get(method, METHODS[method].label) if task.continuous else METHODS[method].label
+
+
 def fmt_rate(rate: float | None) -> str:
     return "–" if rate is None else f"{rate:.2f}"
 
@@ -911,7 +917,7 @@ def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dic
         alone, training = axes[0, column], axes[1, column]
         for method in methods:
             task_runs = [r for r in runs if r.method == method and r.task == task]
-            plot_student_alone_band(alone, task_runs, method, args)
+            plot_student_alone_band(alone, task_runs, method, args, method_label(method, task))
             by_step = []
             for run in task_runs:
                 episodes = read_episodes(run.folder(args.runs_dir))
@@ -919,7 +925,7 @@ def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dic
                 if len(ma):
                     by_step.append(by_step_curve(episodes, args, grid, ma))
             if by_step:
-                plot_band(training, grid, by_step, method)
+                plot_band(training, grid, by_step, method, method_label(method, task))
         threshold = task_threshold(task, args)
         for ax in (alone, training):
             ax.axhline(threshold, color="teal", linestyle="--", label=f"solved ({threshold:g})")
@@ -934,7 +940,8 @@ def plot_suite(tasks: list, methods: list, runs: list, args: Args, teachers: dic
         training.set_title(f"{task.name}: training episodes")
         training.set_ylabel(f"raw return, {args.window}-episode moving average")
     axes[0, 0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"mean ± sample std over {len(args.seeds)} seeds (JSRL's training episodes are partly the teacher's)", fontsize=10)
+    fig.suptitle(f"mean ± sample std over {len(args.seeds)} seeds" + (" (JSRL's training episodes are partly the teacher's)"
+                                                                     if "jsrl" in methods else ""), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -990,7 +997,7 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
         for rank, m in enumerate(sorted(by_method, key=lambda m: -np.nanmean(finals[m])), 1):
             rs = by_method[m]
             iqm, (lo, hi) = iqm_with_ci(finals[m], args.bootstrap_resamples)
-            lines.append(f"| {rank} | {METHODS[m].label} | {fmt_mean_std(finals[m])} "
+            lines.append(f"| {rank} | {method_label(m, task)} | {fmt_mean_std(finals[m])} "
                          f"| {fmt_eval_solve(rs)} | {iqm:.1f} {fmt_ci(lo, hi, 1)} "
                          f"| {versus(finals, m, 'ppo', args.bootstrap_resamples)} | {per_seed(finals[m])} "
                          f"| {fmt_mean_std([r['final_100_return'] for r in rs])}{' †' if METHODS[m].teacher_acts else ''} "
@@ -999,13 +1006,13 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                   f"reaching {task_threshold(task, args):g}; `>` censored at the run's end), and speed:", "",
                   "| method | env steps to solve | episodes to solve | final avg raw return (last 100) | stability | SPS (mean) |",
                   "|---|---|---|---|---|---|"]
-        lines += [f"| {METHODS[m].label}{' †' if METHODS[m].teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} "
+        lines += [f"| {method_label(m, task)}{' †' if METHODS[m].teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} "
                   f"| {fmt_solve(rs)} | {fmt_mean_std([r['final_100_return'] for r in rs])} | {fmt_mean_std([r['stability'] for r in rs])} "
                   f"| {np.mean([r['sps'] for r in rs if r['sps']]):.0f} |" for m, rs in by_method.items()]
         if "prm" in finals:
             others = [m for m in finals if m != "prm"]
             lines += ["", "PRM against each, on the student-alone final return: "
-                      + "; ".join(f"P(PRM > {METHODS[m].label}) = {versus(finals, 'prm', m, args.bootstrap_resamples)}" for m in others) + "."]
+                      + "; ".join(f"P(PRM > {method_label(m, task)}) = {versus(finals, 'prm', m, args.bootstrap_resamples)}" for m in others) + "."]
     plot_suite(tasks, methods, finished, args, teachers, os.path.join(args.out_dir, "curves.png"))
     lines += ["", "## Curves", "", "![curves](curves.png)"]
     report = os.path.join(args.out_dir, "report.md")

@@ -169,6 +169,7 @@ def test_a_tiny_continuous_suite_runs_the_continuous_scripts_with_a_critic_teach
     report = (tmp_path / "out" / "report.md").read_text()
     assert len(rows) == 6 and "missing run" not in report
     assert "solved at -200" in report  # Pendulum has no reward_threshold: the task's own
+    assert "| PBRS, Phi(s) = Q(s, mu(s)) |" in report and "max_a" not in report.split("## Per task")[1]
     assert report.count("| method | env steps to solve | episodes to solve | final avg raw return (last 100) | stability |") == 2
     # a method without a continuous script is refused before anything runs
     with pytest.raises(reproduce.UserError, match="kickstart has no continuous-action script"):

@@ -45,6 +45,9 @@ def shrunk(command: str, scratch: str):
     elif script == "train_teacher.py":
         extra = ["--total-timesteps", "1500", "--learning-starts", "500", "--eval-interval", "1000", "--eval-episodes", "1",
                  "--test-episodes", "2", "--runs-dir", runs, "--save-path", os.path.join(scratch, "teacher.pt")]
+    elif script == "train_teacher_td3.py":
+        extra = ["--total-timesteps", "300", "--learning-starts", "100", "--eval-interval", "200", "--eval-episodes", "1",
+                 "--test-episodes", "1", "--hidden-sizes", "16", "16", "--runs-dir", runs, "--save-path", os.path.join(scratch, "teacher.pt")]
     elif script == "reproduce.py":
         extra = ["--seeds", "1", "--total-timesteps", "256", "--matched-budget-steps", "512", "--bootstrap-resamples", "100",
                  "--runs-dir", runs, "--out-dir", out]
