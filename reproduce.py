@@ -10,7 +10,7 @@ stopped reproduction resumes where it stopped; a failed run is reported and does
     python reproduce.py --report-only                    # rewrite the report from finished runs
     python reproduce.py --suite sparse                   # sparse and delayed rewards: results/sparse
     python reproduce.py --suite teacher                  # teacher strength, cost and alpha: results/teacher_study
-    python reproduce.py --suite continuous               # continuous actions, a TD3 teacher: results/continuous
+    python reproduce.py --suite continuous               # continuous actions, TD3 teachers, 2 tasks: results/continuous
 """
 
 import contextlib

@@ -7,7 +7,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite ppo     # SB3 PPO vs ppo_baseline.py vs ppo_prm.py (paper config)
     python benchmarks/speed.py --suite continuous   # SB3 PPO vs ppo_continuous.py on LunarLanderContinuous-v3
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
-    python benchmarks/speed.py --suite td3 --total-timesteps 20000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
+    python benchmarks/speed.py --suite td3 --total-timesteps 40000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
 """
 
 import json
