@@ -648,6 +648,13 @@ def wall_time_line(grid_seconds: float | None, finished: list, args: Args) -> st
             "without process start-up)")
 
 
+def training_metrics(rows: list) -> dict:
+    """A method's metrics 1-3 on its runs' training episodes and its mean SPS, as table cells (in the suite table's order)."""
+    return dict(env_steps=fmt_solve(rows, "env_steps_to_solve", 1000, "k"), episodes=fmt_solve(rows),
+                final=fmt_mean_std([r["final_100_return"] for r in rows]), stability=fmt_mean_std([r["stability"] for r in rows]),
+                sps=f"{np.mean([r['sps'] for r in rows if r['sps']]):.0f}")
+
+
 def per_seed_solve(rows: list, key: str = "episodes_to_solve", scale: float = 1.0, unit: str = "", solved_key: str = "solved") -> str:
     return ", ".join(("" if r[solved_key] else ">") + f"{r[key] / scale:.0f}{unit}" for r in rows)
 
@@ -832,9 +839,9 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
     for m in methods:
         rs = by_method[m]
         spec = METHODS[m]
-        lines.append(f"| {spec.label}{' †' if spec.teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} | {fmt_solve(rs)} | {spec.paper_solve or '–'} "
-                     f"| {fmt_mean_std([r['final_100_return'] for r in rs])} | {spec.paper_final or '–'} "
-                     f"| {fmt_mean_std([r['stability'] for r in rs])} |")
+        metrics = training_metrics(rs)
+        lines.append(f"| {spec.label}{' †' if spec.teacher_acts else ''} | {metrics['env_steps']} | {metrics['episodes']} | {spec.paper_solve or '–'} "
+                     f"| {metrics['final']} | {spec.paper_final or '–'} | {metrics['stability']} |")
     lines += ["", "Per seed (" + ", ".join(map(str, args.seeds)) + "):", "", "| method | env steps to solve | episodes to solve |", "|---|---|---|"]
     lines += [f"| {METHODS[m].label} | {per_seed_solve(by_method[m], 'env_steps_to_solve', 1000, 'k')} | {per_seed_solve(by_method[m])} |"
               for m in methods]
@@ -864,9 +871,8 @@ def write_report(runs: list, args: Args, grid_seconds: float | None, made: dict)
               "|---|---|---|---|---|"]
     for m in methods:
         rs = by_method[m]
-        sps = [r["sps"] for r in rs if r["sps"]]
         lines.append(f"| {METHODS[m].label} | {rs[0]['student_env_steps']:,} | {rs[0]['env_steps_with_teacher']:,} "
-                     f"| {np.mean([r['guided_share'] for r in rs]):.1%} | {np.mean(sps):.0f} |")
+                     f"| {np.mean([r['guided_share'] for r in rs]):.1%} | {training_metrics(rs)['sps']} |")
     curve_methods = [m for m in ("ppo", "prm") if m in methods]
     if curve_methods:
         plot_curves(curve_methods, finished, args, os.path.join(args.out_dir, "learning_curves.png"))
@@ -1006,9 +1012,8 @@ def write_suite_report(runs: list, args: Args, grid_seconds: float | None, made:
                   f"reaching {task_threshold(task, args):g}; `>` censored at the run's end), and speed:", "",
                   "| method | env steps to solve | episodes to solve | final avg raw return (last 100) | stability | SPS (mean) |",
                   "|---|---|---|---|---|---|"]
-        lines += [f"| {method_label(m, task)}{' †' if METHODS[m].teacher_acts else ''} | {fmt_solve(rs, 'env_steps_to_solve', 1000, 'k')} "
-                  f"| {fmt_solve(rs)} | {fmt_mean_std([r['final_100_return'] for r in rs])} | {fmt_mean_std([r['stability'] for r in rs])} "
-                  f"| {np.mean([r['sps'] for r in rs if r['sps']]):.0f} |" for m, rs in by_method.items()]
+        lines += [f"| {method_label(m, task)}{' †' if METHODS[m].teacher_acts else ''} | " + " | ".join(training_metrics(rs).values()) + " |"
+                  for m, rs in by_method.items()]
         if "prm" in finals:
             others = [m for m in finals if m != "prm"]
             lines += ["", "PRM against each, on the student-alone final return: "
