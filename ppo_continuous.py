@@ -27,7 +27,7 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, result_line, run_seeds, start_runs
 
 
 @dataclass
@@ -386,6 +386,7 @@ def main(args: Args):
                             **(run.envs.stats() if args.norm_obs else {})))
         run.finish(dict(global_step=global_step, episodes=len(run.episode_log.returns), final_100_mean_return=run.episode_log.recent_mean(),
                         sps=sps, seconds=seconds, seeds_in_process=len(runs), **made_by))
+    print(result_line(runs))
     return [run.run_dir for run in runs]
 
 

@@ -34,7 +34,7 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import run_episodes, save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, result_line, run_seeds, start_runs
 from common.teacher import find_teacher, load_teacher
 
 JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations: held out from training's and the student's
@@ -493,6 +493,7 @@ def main(args: Args):
         run.finish(dict(global_step=run.stopped_at, episodes=len(run.episode_log.returns),
                         final_100_mean_return=float(np.mean(run.own_returns[-100:] or [np.nan])), sps=sps,
                         seconds=seconds, seeds_in_process=len(runs), curriculum_env_steps=run.curriculum_env_steps, **made_by))
+    print(result_line(runs))
     return [run.run_dir for run in runs]
 
 

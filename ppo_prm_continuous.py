@@ -29,7 +29,7 @@ from common.env import NormalizeObservation, RewardNormalizer, RunningMeanStd, S
 from common.evaluate import save_agent
 from common.metrics import episode_sums
 from common.networks import FlatAdam, NumpyMLP, mlp
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, result_line, run_seeds, start_runs
 from common.teacher import find_teacher, load_critic_teacher
 
 
@@ -464,6 +464,7 @@ def main(args: Args):
         run.finish(dict(global_step=global_step, episodes=len(run.episode_log.returns), final_100_mean_return=run.episode_log.recent_mean(),
                         sps=sps, seconds=seconds, seeds_in_process=len(runs), prm_seconds=run.prm_seconds,
                         **made_by))
+    print(result_line(runs))
     return [run.run_dir for run in runs]
 
 

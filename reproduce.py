@@ -17,6 +17,7 @@ on. Every suite shares one runs folder, so a cell two suites share runs once.
 """
 
 import common  # noqa: F401  first: a Ctrl-C during the slow imports below ends in one line (see common/__init__.py)
+import copy
 import importlib.util
 import os
 from dataclasses import dataclass
@@ -24,11 +25,12 @@ from typing import Literal
 
 from common.checkpoint import provenance
 from common.cli import RunError, UserError, check_flags, parse_args, run_command
-from common.metrics import writable_dir
+from common.outputs import writable_dir
 from experiments import continuous, readme, sections, studies
 from experiments.launch import GridLock, run_grid
-from experiments.report import write_report
-from experiments.suites import CONTINUOUS_METHODS, METHODS, ROOT, SEEDS, SUITE_TASKS, plan_cells, plan_runs, resolve_suite, task_threshold
+from experiments.report import grid_of, may_replace, write_report
+from experiments.suites import (CONTINUOUS_METHODS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells, plan_runs, resolve_suite,
+                                task_threshold)
 
 TITLES = {"paper": "StepScorer: the paper's Tables 1 and 2, and the established ways of using the same teacher",
           "sparse": "StepScorer: sparse and delayed rewards", "teacher": "StepScorer: is PRM worth its teacher?",
@@ -70,15 +72,17 @@ class Args:
     """where the runs' folders go, one for every suite (a run whose folder holds a finished run of the same command is not
     rerun); default runs/reproduce"""
     out_dir: str | None = None
-    """where the report goes; default results/{paper, sparse, teacher_study, continuous, controls}"""
+    """where the report goes; default the suite's results/{paper, sparse, teacher_study, continuous, controls, tuning} for its own
+    grid (its methods, seeds, steps, alpha, teacher and statistics' flags at their defaults), else {runs_dir}/reports/{suite}"""
     window: int = 100
     """episodes of the moving average for 'solved' (metric 1) and stability (metric 3)"""
     threshold: float | None = None
     """raw return counted as solved; default: each task's (the env's reward_threshold, or the suite's own)"""
     report_only: bool = False
     """run nothing; write the report from the finished runs, or from the committed archive where the runs folder lacks them"""
-    allow_incomplete: bool = False
-    """write a report of incomplete runs even where it replaces a complete one"""
+    overwrite: bool = False
+    """replace the report in --out-dir even where it is another grid's, or this grid's from more runs (without it a report
+    replaces only the same grid's, from all its runs)"""
     ray: str | None = None
     """address of an existing Ray cluster to run the grid on (needs `pip install -e .[ray]`), e.g. 127.0.0.1:6379"""
     matched_budget_steps: int = 1_000_000
@@ -90,7 +94,10 @@ class Args:
 def check_args(args: Args):
     """Refuse, in one line and before any run starts, what would fail later: unknown methods, bad numbers, a missing optional
     dependency, a missing or foreign teacher."""
+    resolve_out_dir(args)
     resolve_suite(args)
+    if not args.methods:
+        raise UserError(f"--methods needs at least one method; choose from {', '.join(METHODS)}")
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
@@ -104,6 +111,10 @@ def check_args(args: Args):
         if why and not args.report_only and importlib.util.find_spec(module) is None:
             raise UserError(f"{'sb3-ppo' if module == 'stable_baselines3' else '--ray'} needs {module}: pip install -e "
                             f".[{'bench' if module == 'stable_baselines3' else 'ray'}] (nothing was run)")
+    if args.ray and not args.report_only:
+        from experiments.ray_backend import probe
+
+        probe(args.ray)
     for task in SUITE_TASKS[args.suite]:
         task_threshold(task, args)
         missing = [m for m in args.methods if task.continuous and m not in CONTINUOUS_METHODS]
@@ -120,10 +131,25 @@ def check_args(args: Args):
                     raise UserError(f"{cell.teacher_file} is a teacher for {meta['env_id']}, not for {cell.task.env_id}")
 
 
+def resolve_out_dir(args: Args):
+    """A grid that is not its suite's own (other methods, seeds, steps, ...) reports into a scratch folder by default, never
+    over the suite's committed report; said in one line."""
+    if args.out_dir is not None:
+        return
+    own = grid_of(resolve_suite(Args(suite=args.suite)))
+    differ = [name for name, value in grid_of(resolve_suite(copy.copy(args))).items() if value != own[name]]
+    if differ:
+        args.out_dir, args.scratch_out = os.path.join(args.runs_dir or "runs/reproduce", "reports", args.suite), True
+        print(f"this grid is not the {args.suite} suite's own ({', '.join('--' + d.replace('_', '-') for d in differ)} differ): its "
+              f"report goes to {args.out_dir}, not {SUITE_OUT[args.suite]}")
+
+
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
+    resolve_out_dir(args)
     resolve_suite(args)
     writable_dir(args.out_dir, "--out-dir")  # before the grid, not after it
+    may_replace(args)  # another grid's report in --out-dir is refused now, not after the grid has run
     # the grid owns its runs folder; a report only reads finished runs (summary.json is written last), so it needs no lock
     lock = None if args.report_only else GridLock(writable_dir(args.runs_dir, "--runs-dir"))
     try:

@@ -40,10 +40,11 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, write_summary
+from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP
 from common.sb3_import import import_dqn
-from common.teacher import QNetwork, check_overwrite, load_teacher, save_teacher
+from common.outputs import write_json
+from common.teacher import QNetwork, check_overwrite, load_teacher, save_teacher, teacher_json
 
 # Validation episodes choose the best network; their seeds differ from training's and from the test's.
 VALIDATION_SEED_OFFSET = 2_000_000
@@ -210,9 +211,8 @@ def test_and_save(path: str, q_network: QNetwork, args: Args, about: dict, spent
     cost = dict(**spent, test_env_steps=int(lengths.sum()))
     cost["env_steps"] = sum(cost.values()) if cost_known else None
     meta = dict(about, total_timesteps=spent["train_env_steps"], evaluation=evaluation, cost=cost)
-    save_teacher(path, q_network, meta)
-    with open(os.path.splitext(path)[0] + ".json", "w") as f:
-        json.dump(meta, f, indent=2)
+    save_teacher(path, q_network, meta, args.overwrite)
+    write_json(teacher_json(path), meta, args.overwrite, indent=2)
     return meta
 
 
@@ -342,9 +342,7 @@ def main(args: Args):
                       f"cost {meta['cost']['env_steps']:,} env steps", flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
-                print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
-                      f"| episodes {len(episode_log.returns):>5} | mean raw return (last 100) {episode_log.recent_mean():8.1f} "
-                      f"| best validation {best['mean_return']:7.1f} at {best['global_step']}", flush=True)
+                print(teacher_progress_line(global_step, args.total_timesteps, start_time, episode_log, best), flush=True)
     finally:  # a stopped run keeps what it logged
         torch.set_flush_denormal(False)
         writer.close()

@@ -37,10 +37,11 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, write_summary
+from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP, flatten_parameters
 from common.sb3_import import import_td3
-from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher
+from common.outputs import write_json
+from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher, teacher_json
 
 VALIDATION_SEED_OFFSET = 2_000_000  # as train_teacher.py: disjoint from training's and the test's
 
@@ -181,9 +182,8 @@ def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, sp
     cost = dict(**spent, test_env_steps=int(lengths.sum()))
     cost["env_steps"] = sum(cost.values()) if cost_known else None
     meta = dict(about, total_timesteps=spent["train_env_steps"], evaluation=evaluation, cost=cost)
-    save_critic_teacher(path, teacher, meta)
-    with open(os.path.splitext(path)[0] + ".json", "w") as f:
-        json.dump(meta, f, indent=2)
+    save_critic_teacher(path, teacher, meta, args.overwrite)
+    write_json(teacher_json(path), meta, args.overwrite, indent=2)
     return meta
 
 
@@ -318,9 +318,7 @@ def main(args: Args):
                             "global_step": global_step}
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
-                print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
-                      f"| episodes {len(episode_log.returns):>5} | mean raw return (last 100) {episode_log.recent_mean():8.1f} "
-                      f"| best validation {best['mean_return']:7.1f} at {best['global_step']}", flush=True)
+                print(teacher_progress_line(global_step, args.total_timesteps, start_time, episode_log, best), flush=True)
     finally:
         torch.set_flush_denormal(False)
         writer.close()

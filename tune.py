@@ -21,7 +21,8 @@ import time
 from dataclasses import dataclass
 
 from common.cli import RunError, UserError, check_flags, parse_args, raise_if_stopped, run_command, stop_requested
-from experiments.launch import Job, mark_finished, start_job, stop_runs
+from common.outputs import claim, create, open_lock, write_json
+from experiments.launch import Job, finish_run, start_job, stop_runs
 from experiments.suites import METHODS, ROOT, TUNING_SEEDS, Run, Task, shipped_teacher, tuned_cell
 from experiments.suites import TUNING_SPACES as SPACES
 
@@ -65,7 +66,10 @@ class Args:
     sampler_seed: int = 0
     """seed of Optuna's TPE sampler (a resumed study's is this plus its number of trials, so it does not repeat itself)"""
     out: str | None = None
-    """also write a JSON summary here: the best trial's flags, value and command, every trial's value and state"""
+    """also write a JSON summary here: the best trial's flags, value and command, every trial's value and state (an existing
+    file only if it is this study's, resumed from its storage; any other is refused before any trial runs, unless --overwrite)"""
+    overwrite: bool = False
+    """replace an existing --out that is not this study's summary"""
     ray: str | None = None
     """address of an existing Ray cluster to run the trials on through Ray Tune, e.g. 127.0.0.1:6379"""
 
@@ -81,8 +85,18 @@ def check_args(args: Args):
     if not args.seeds or len(set(args.seeds)) != len(args.seeds):
         raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
     args.storage = args.storage or SQLITE + os.path.join(args.runs_dir, "tune.db")
-    if not args.storage.startswith(SQLITE) or args.storage[len(SQLITE):] in ("", ":memory:") or args.storage.endswith("/"):
+    path = args.storage[len(SQLITE):]
+    if not args.storage.startswith(SQLITE) or path in ("", ":memory:") or args.storage.endswith("/"):
         raise UserError(f"--storage must be a sqlite file, sqlite:///path/to/file.db, not {args.storage!r}")
+    if os.path.isdir(path):
+        raise UserError(f"--storage {path} is a folder, not a sqlite file")
+    if os.path.isfile(path) and os.path.getsize(path) > 0:
+        with open(path, "rb") as f:
+            if f.read(16) != b"SQLite format 3\x00":
+                raise UserError(f"--storage {path} is not a sqlite database (nothing was written)")
+    if args.out is not None:
+        args.replace_out = args.overwrite or own_summary(args) is not None
+        claim([args.out], args.replace_out)
     try:
         args.extra = shlex.split(args.script_flags)
     except ValueError as e:
@@ -97,6 +111,22 @@ def check_args(args: Args):
     for module in ("optuna",) + (("ray", "ray.tune") if args.ray else ()):
         if importlib.util.find_spec(module) is None:
             raise UserError(f"tune.py{' --ray' if args.ray else ''} needs {module}: pip install -e .[tune] (nothing was run)")
+    if args.ray:
+        from experiments.ray_backend import probe
+
+        probe(args.ray)
+
+
+def own_summary(args: Args) -> dict | None:
+    """The summary at --out if it is this study's own, from this storage, which still exists (a rerun resumes the study and
+    rewrites it); None otherwise: a new study must not replace another's summary (the committed ones among them)."""
+    try:
+        with open(args.out) as f:
+            summary = json.load(f)
+    except (OSError, ValueError):
+        return None
+    same = isinstance(summary, dict) and summary.get("study") == study_name(args) and summary.get("storage") == args.storage
+    return summary if same and os.path.isfile(args.storage[len(SQLITE):]) else None
 
 
 def distributions(method: str) -> dict:
@@ -132,7 +162,7 @@ def objective(folders: list) -> float:
 
 def lock_storage(path: str):
     """One tune.py at a time on a storage file, so that a trial it holds as running is one a dead tune.py left."""
-    file = open(path + ".lock", "a+")
+    file = open_lock(path + ".lock")
     try:
         fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -189,9 +219,9 @@ class LocalTrial:
         run, number = self.runs[len(self.done)], self.trial.number
         folder = run.folder(self.trial_dir)
         try:
-            if self.proc.returncode != 0:
-                raise ValueError(f"seed {run.seed} exited {self.proc.returncode}; its log: {os.path.join(folder, 'log.txt')}")
-            mark_finished(run, self.trial_dir)
+            failure = finish_run(run, self.proc.returncode, self.trial_dir)
+            if failure is not None:
+                raise ValueError(f"seed {run.seed} failed ({failure}); its log: {os.path.join(folder, 'log.txt')}")
             value = objective(self.done + [folder])
         except (ValueError, KeyError, OSError) as e:  # a failed run, or no evaluation to read
             self.trial.set_user_attr("error", str(e))
@@ -250,7 +280,7 @@ def ray_trial(config: dict, plan: dict):
             if proc.returncode != 0:
                 raise RuntimeError(f"seed {seed} exited {proc.returncode}: {(proc.stderr or proc.stdout).strip()[-500:]}")
             done.append(os.path.join(scratch, f"seed{seed}"))
-            with open(os.path.join(done[-1], "log.txt"), "w") as f:
+            with create(os.path.join(done[-1], "log.txt")) as f:
                 f.write(proc.stdout + proc.stderr)
             checkpoint = ray_tune.Checkpoint.from_directory(done[-1])
             ray_tune.report({"objective": objective(done), "seeds_done": len(done)}, checkpoint=checkpoint)
@@ -262,6 +292,8 @@ def run_on_ray(study, plan: dict, args: Args, trial_dir: str, todo: int):
     import ray
     from ray import tune as ray_tune
     from ray.tune.search.optuna import OptunaSearch
+
+    from experiments.ray_backend import connect
 
     pruned, stopped, reported, n_seeds = set(), [], {}, len(plan["seeds"])
 
@@ -296,9 +328,8 @@ def run_on_ray(study, plan: dict, args: Args, trial_dir: str, todo: int):
                     storage=optuna.storages.RDBStorage(args.storage))
     search._ot_study.pruner = study.pruner
     os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"  # a stop is run_command's: the stopper sees it
-    excludes = ["runs/", "results/", ".git/", ".venv/", "*.png"]
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    ray.init(address=args.ray, runtime_env={"working_dir": ROOT, "excludes": excludes}, log_to_driver=False)
+    connect(args.ray)
     for sig, handler in handlers.items():  # ray.init's own handlers would end tune.py at once, its trials left running
         signal.signal(sig, handler)
     try:
@@ -328,9 +359,11 @@ def summarize(args: Args, plan: dict) -> dict:
     summary = dict(study=study.study_name, storage=args.storage, plan=plan, trials=trials,
                    best=best and dict(number=best.number, value=best.value, params=best.params, command=command))
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(summary, f, indent=1)
+        before = None if args.overwrite else own_summary(args)
+        if before is not None and len(trials) < len(before.get("trials", [])):
+            raise UserError(f"{args.out} lists more trials than study {study.study_name} holds: not this study's summary (give "
+                            "--overwrite, or another --out)")
+        write_json(args.out, summary, args.replace_out, indent=1)
     counts = {state: sum(t["state"] == state for t in trials) for state in ("COMPLETE", "PRUNED", "FAIL", "STOPPED")}
     print(f"study {study.study_name}: {len(trials)} trials ({', '.join(f'{n} {s.lower()}' for s, n in counts.items() if n)})")
     if best is None:

@@ -8,7 +8,6 @@ that version gives the same episodes bit for bit as today's with one seed, a tes
 """
 
 import csv
-import json
 import os
 import sys
 
@@ -17,11 +16,13 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from common.outputs import claim, regenerates, write_file, write_json  # noqa: E402
 from experiments.stats import mann_whitney_p  # noqa: E402
 
 SOLO = os.path.join(ROOT, "results", "paper", "solo_5_seeds_runs.csv")  # results/runs.csv at 3b5cdb4
 PACKS = os.path.join(ROOT, "results", "paper", "runs.csv")
 METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart")
+COMMAND = "python benchmarks/pack_vs_solo.py"
 
 
 def main(out_dir: str = os.path.join(ROOT, "results")):
@@ -50,10 +51,11 @@ def main(out_dir: str = os.path.join(ROOT, "results")):
               "Mann-Whitney p of solo against packed, uncorrected, a check that the two agree in distribution):", "",
               "| method | solo | packed | p |", "|---|---|---|---|"]
     lines += [f"| {m} | {v['solo']} | {v['packed']} | {v['p']:.3f} |" for m, v in summary.items()]
-    with open(os.path.join(out_dir, "pack_vs_solo.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    with open(os.path.join(out_dir, "pack_vs_solo.json"), "w") as f:
-        json.dump(dict(command="python benchmarks/pack_vs_solo.py", same_runs=same_count, runs=runs, methods=summary), f, indent=1)
+    table, values = os.path.join(out_dir, "pack_vs_solo.md"), os.path.join(out_dir, "pack_vs_solo.json")
+    replace = regenerates(values, COMMAND)  # its own table, from the committed runs; never another file of that name
+    claim([table, values], replace)
+    write_file(table, "\n".join(lines) + "\n", replace)
+    write_json(values, dict(command=COMMAND, same_runs=same_count, runs=runs, methods=summary), replace, indent=1)
     print("\n".join(lines))
 
 

@@ -23,6 +23,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from common.cli import RunError, check_flags, parse_args, run_command  # noqa: E402
+from common.outputs import claim, command_line, regenerates, write_file, write_json  # noqa: E402
 NO_EVAL = ["--eval-interval", "0"]  # training speed alone: SB3's runs evaluate nothing either
 SUITES = {
     # name: [(label, command)]; the first entry is the peer every ratio is against
@@ -65,7 +66,10 @@ class Args:
     repeats: int = 3
     """runs of each script, interleaved (peer, ours, peer, ours, ...); a ratio is taken within each repeat, the headline is their median"""
     out: str | None = None
-    """also write the table to this markdown file"""
+    """also write the table to this markdown file (its headline to a JSON beside it); an existing one only if this same command
+    made it, or with --overwrite"""
+    overwrite: bool = False
+    """replace an existing --out (and its JSON) that another command made"""
     pack_sizes: tuple[int, ...] = (1, 5, 10)
     """seeds suite: seeds a process (--seeds); every ratio is against the first"""
 
@@ -211,18 +215,22 @@ def write(lines: list, args: Args, headline: dict | None = None):
     text = "\n".join(lines)
     print("\n" + text)
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         made = provenance()
-        with open(args.out, "w") as f:
-            f.write(f"Command: `python benchmarks/speed.py {' '.join(sys.argv[1:])}` at `{made['code_version']}` on "
-                    f"{made['cpu']}\n\n{text}\n")
-        with open(os.path.splitext(args.out)[0] + ".json", "w") as f:
-            json.dump(dict(command="python benchmarks/speed.py " + " ".join(sys.argv[1:]), code_version=made["code_version"],
-                           cpu=made["cpu"], headline=headline or {}), f, indent=1)
+        write_file(args.out, f"Command: `{args.command}` at `{made['code_version']}` on {made['cpu']}\n\n{text}\n", args.replace)
+        write_json(json_path(args), dict(command=args.command, code_version=made["code_version"], cpu=made["cpu"], headline=headline or {}),
+                   args.replace, indent=1)
+
+
+def json_path(args: Args) -> str:
+    return os.path.splitext(args.out)[0] + ".json"
 
 
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "repeats"))
+    args.command = command_line("python benchmarks/speed.py", sys.argv[1:])
+    if args.out:  # its own table, rewritten by the same command; any other file only with --overwrite, refused before it runs
+        args.replace = args.overwrite or regenerates(json_path(args), args.command)
+        claim([args.out, json_path(args)], args.replace)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import sys
 import torch
 
 from common.cli import UserError
+from common.outputs import write_with
 
 FORMAT = "stepscorer"
 # What a network file must say of itself, and the type of each: a loader builds the network from these.
@@ -28,21 +29,17 @@ def with_article(noun) -> str:
     return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
 
 
-def save_checkpoint(path: str, kind: str, meta: dict, state_dict: dict):
-    """Write atomically; UserError (and no temporary file left) if the disk refuses, or a weight is not finite."""
+def save_checkpoint(path: str, kind: str, meta: dict, state_dict: dict, replace: bool = False):
+    """Write atomically (common.outputs: an existing file only if replace); UserError (and no temporary file left) if the disk
+    refuses, or a weight is not finite."""
     bad = [k for k, v in state_dict.items() if not torch.isfinite(v).all()]
     if bad:
         raise UserError(f"refusing to save {with_article(kind)} with non-finite weights ({bad[0]}) to {path}")
-    tmp = f"{path}.tmp{os.getpid()}"
     # clone: a parameter that is a view (see FlatAdam) would otherwise save its whole storage
     payload = {"format": FORMAT, "kind": kind, "meta": meta, "state_dict": {k: v.detach().clone() for k, v in state_dict.items()}}
     try:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
+        write_with(path, lambda tmp: torch.save(payload, tmp), replace)
     except (OSError, RuntimeError) as e:  # a full disk shows as torch's RuntimeError from its zip writer
-        if os.path.exists(tmp):
-            os.remove(tmp)
         reason = getattr(e, "strerror", None) or str(e).strip().splitlines()[0][:120]
         raise UserError(f"could not write {path}: {reason}") from None
 

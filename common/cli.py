@@ -73,12 +73,20 @@ def parse_with_preset(args_cls, presets: dict, argv=None):
     return parse_args(args_cls, argv, default=args_cls(env_id=env_id, **presets.get(env_id, {})))
 
 
+SEED_MAX = 2**32 - 1  # numpy's and the envs' seeds are 32-bit
+
+
 def check_flags(args, positive=(), non_negative=(), unit_interval=()):
-    """UserError for the first flag out of its range; every float flag must be finite (None passes)."""
+    """UserError for the first flag out of its range; every float flag must be finite (None passes), every seed flag (seed,
+    seeds, *_seed) in 0..2**32 - 1."""
     for name, value in vars(args).items():
         values = value if isinstance(value, (tuple, list)) else (value,)
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):
             raise UserError(f"{flag(name)} must be a finite number, not {value}")
+        if name in ("seed", "seeds") or name.endswith("_seed"):
+            bad = [v for v in values if isinstance(v, int) and not 0 <= v <= SEED_MAX]
+            if bad:
+                raise UserError(f"{flag(name)} must be in 0..{SEED_MAX}, not {bad[0]}")
     rules = [(positive, lambda v: v > 0, "> 0"), (non_negative, lambda v: v >= 0, ">= 0"),
              (unit_interval, lambda v: 0 <= v <= 1, "in [0, 1]")]
     for names, ok, wanted in rules:

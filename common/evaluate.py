@@ -6,6 +6,7 @@ training (StudentEvaluator).
 """
 
 import csv
+import json
 import os
 from dataclasses import dataclass
 
@@ -15,14 +16,16 @@ import torch
 import tyro
 
 from common.checkpoint import check_network_meta, load_checkpoint, load_weights, save_checkpoint
-from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run_command
+from common.cli import SEED_MAX, UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.networks import mlp
+from common.outputs import create
 
 # Far from the seeds training uses (42 ... 1000), so evaluation episodes are not training episodes.
 EVAL_SEED_OFFSET = 1_000_000
 # The periodic evaluation during training: new start states each evaluation (3,000,000 + k), disjoint from training and tests.
 PERIODIC_EVAL_SEED_OFFSET = 3_000_000
 EVAL_FILE = "eval.csv"
+EVAL_WINDOW = 3  # evaluations the student alone's final return averages: 3 x its episodes distinct start states a mode
 
 
 def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int = EVAL_SEED_OFFSET):
@@ -91,7 +94,7 @@ class StudentEvaluator:
         self.env_id, self.writer, self.interval, self.episodes = env_id, writer, interval, episodes
         self.rng = np.random.default_rng([seed, PERIODIC_EVAL_SEED_OFFSET])
         self.next_step, self.env_steps, self.count, self.means = interval, 0, 0, {mode: [] for mode in MODES}
-        self.file = open(os.path.join(run_dir, EVAL_FILE), "x", newline="") if interval > 0 else None
+        self.file = create(os.path.join(run_dir, EVAL_FILE), newline="") if interval > 0 else None
         if self.file:
             self.csv = csv.writer(self.file)
             self.csv.writerow(["global_step", "mode", "episode", "seed", "return", "length"])
@@ -128,8 +131,14 @@ class StudentEvaluator:
         self.writer.add_scalar("eval/env_steps", self.env_steps, global_step)
 
     def summary(self) -> dict:
-        last = {mode: values[-1] if values else None for mode, values in self.means.items()}
-        return dict(eval_env_steps=self.env_steps, final_eval_return=last["deterministic"], final_eval_return_sampled=last["sampled"])
+        """The student alone at the end, each mode: eval_last_return, the last evaluation's mean, and eval_final_return, the mean
+        of the last EVAL_WINDOW evaluations' episodes (what reports rank on, as runs.csv's eval_final_return); None unevaluated."""
+        out = dict(eval_env_steps=self.env_steps)
+        for mode, suffix in (("deterministic", ""), ("sampled", "_sampled")):
+            means = self.means[mode]
+            out[f"eval_last_return{suffix}"] = means[-1] if means else None
+            out[f"eval_final_return{suffix}"] = float(np.mean(means[-EVAL_WINDOW:])) if means else None
+        return out
 
     def close(self):
         if self.file:
@@ -222,10 +231,15 @@ class Args:
     """seed of the first evaluation episode (episode i uses seed + i)"""
     sample: bool = False
     """sample the policy's actions (softmax of its logits; its Gaussian) instead of its greedy action or its Gaussian's mean"""
+    json: bool = False
+    """print the result as one JSON object (for machines) instead of a sentence"""
 
 
 def check_args(args: Args):
     check_flags(args, positive=("episodes",))
+    if args.seed + args.episodes - 1 > SEED_MAX:
+        raise UserError(f"--seed + --episodes - 1 must be at most {SEED_MAX} (episode i uses seed + i), not "
+                        f"{args.seed + args.episodes - 1}")
 
 
 def main(args: Args):
@@ -237,8 +251,15 @@ def main(args: Args):
     finally:
         for env in envs:
             env.close()
-    deterministic = "the mean" if meta.get("action_space") == "continuous" else "greedy"
-    print({**summarize_returns(returns, meta["env_id"]), "actions": "sampled" if args.sample else deterministic})
+    deterministic = "the mean action" if meta.get("action_space") == "continuous" else "greedy"
+    result = {**summarize_returns(returns, meta["env_id"]), "actions": "sampled" if args.sample else deterministic}
+    if args.json:
+        print(json.dumps({"agent": args.agent, "env_id": meta["env_id"], **result}))
+    else:
+        solved = "" if result["solved_rate"] is None else f", solved {result['solved_rate']:.0%} (return >= {result['reward_threshold']:g})"
+        spread = "" if result["episodes"] < 2 else f" ± {result['std_return']:.1f} (sample std)"
+        print(f"{args.agent} on {meta['env_id']}, {result['actions']}: mean raw return {result['mean_return']:.1f}{spread} over "
+              f"{result['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}){solved}")
     return returns
 
 

@@ -13,11 +13,13 @@ import os
 import numpy as np
 
 from common.cli import UserError
+from common.outputs import create, writable_dir, write_file
 
 EPISODE_FILE = "episodes.csv"
 UPDATE_FILE = "updates.csv"
 SUMMARY_FILE = "summary.json"
 EPISODE_COLUMNS = ["episode", "global_step", "return", "length"]
+TRACK_CONNECT_SECONDS = 20  # wandb.init's wait for a server that took the connection, within the 30 s a stop may take
 
 
 def holds_a_run(folder: str) -> bool:
@@ -43,19 +45,20 @@ def new_run_dir(runs_dir: str, run_name: str | None, default_name: str) -> str:
     return writable_dir(folder, "the run folder")
 
 
-def writable_dir(folder: str, what: str) -> str:
-    """folder, made if missing, after a test write; UserError in one line if it cannot be written."""
-    if os.path.exists(folder) and not os.path.isdir(folder):
-        raise UserError(f"{what} {folder} is a file, not a folder")
+def probe_wandb():
+    """UserError in one line, at once, when W&B is online (WANDB_MODE neither offline nor disabled) and nothing answers at
+    its server (WANDB_BASE_URL, default https://api.wandb.ai): wandb.init alone would retry for a minute or more."""
+    import socket
+    from urllib.parse import urlparse
+
+    if os.environ.get("WANDB_MODE", "online") in ("offline", "dryrun", "disabled"):
+        return
+    url = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai"))
     try:
-        os.makedirs(folder, exist_ok=True)
-        probe = os.path.join(folder, f".write-test{os.getpid()}")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
-    except OSError as e:
-        raise UserError(f"cannot write {what} {folder}: {e.strerror}") from None
-    return folder
+        socket.create_connection((url.hostname, url.port or (443 if url.scheme == "https" else 80)), timeout=10).close()
+    except (OSError, ValueError, TypeError) as e:
+        raise UserError(f"--track cannot reach W&B at {url.geturl()}: {getattr(e, 'strerror', None) or e}; WANDB_MODE=offline "
+                        "logs without a server") from None
 
 
 class TrackedWriter:
@@ -66,8 +69,14 @@ class TrackedWriter:
         import wandb
 
         self.writer = writer
-        self.run = wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, name=os.path.basename(run_dir), config=config,
-                              dir=run_dir, reinit="create_new")
+        probe_wandb()
+        try:  # a server that takes the connection but does not answer: refused within TRACK_CONNECT_SECONDS, not retried for minutes
+            self.run = wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, name=os.path.basename(run_dir),
+                                  config=config, dir=run_dir, reinit="create_new",
+                                  settings=wandb.Settings(init_timeout=TRACK_CONNECT_SECONDS))
+        except Exception as e:  # noqa: BLE001  wandb raises its own errors, and others from its service process
+            first = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
+            raise UserError(f"--track could not start a W&B run ({first}); WANDB_MODE=offline logs without a server") from None
 
     def add_scalar(self, name: str, value, global_step: int):
         self.writer.add_scalar(name, value, global_step)
@@ -87,7 +96,7 @@ class EpisodeLog:
     def __init__(self, run_dir: str, extra_columns=()):
         os.makedirs(run_dir, exist_ok=True)
         self.columns = EPISODE_COLUMNS + list(extra_columns)
-        self.file = open(os.path.join(run_dir, EPISODE_FILE), "x", newline="")
+        self.file = create(os.path.join(run_dir, EPISODE_FILE), newline="")
         self.writer = csv.writer(self.file)
         self.writer.writerow(self.columns)
         self.returns = []
@@ -109,7 +118,7 @@ class UpdateLog:
     updates.csv, one row a scalar (global_step, name, value): what reports quote without reading TensorBoard's files."""
 
     def __init__(self, run_dir: str):
-        self.file = open(os.path.join(run_dir, UPDATE_FILE), "x", newline="")
+        self.file = create(os.path.join(run_dir, UPDATE_FILE), newline="")
         self.writer = csv.writer(self.file)
         self.writer.writerow(["global_step", "name", "value"])
 
@@ -119,6 +128,17 @@ class UpdateLog:
 
     def close(self):
         self.file.close()
+
+
+def teacher_progress_line(global_step: int, total: int, start_time: float, episode_log: EpisodeLog, best: dict) -> str:
+    """A teacher script's progress: steps, SPS, episodes, the mean raw return of the last 100 and the best validation so far
+    ("none yet" before the first of each, not nan and -inf)."""
+    import time
+
+    recent = f"{episode_log.recent_mean():8.1f}" if episode_log.returns else " none yet"
+    validation = f"{best['mean_return']:7.1f} at {best['global_step']}" if np.isfinite(best["mean_return"]) else "none yet"
+    return (f"step {global_step:>8}/{total} | SPS {int(global_step / max(time.time() - start_time, 1e-9)):>5} | episodes "
+            f"{len(episode_log.returns):>5} | mean raw return (last 100) {recent} | best validation {validation}")
 
 
 def read_updates(run_dir: str) -> dict:
@@ -159,13 +179,6 @@ def read_episodes(run_dir: str) -> dict:
 
 
 def write_summary(run_dir: str, summary: dict):
-    """summary.json marks a run as finished; written last, atomically, by the run's own process."""
-    tmp = os.path.join(run_dir, f"{SUMMARY_FILE}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(summary, f, indent=2)
-        os.replace(tmp, os.path.join(run_dir, SUMMARY_FILE))
-    except OSError:  # a full disk: no half-written summary, and no temporary file, is left behind
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    """summary.json marks a run as finished; written last, whole or not at all (a full disk leaves none), by the run's own
+    process, once."""
+    write_file(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary, indent=2))

@@ -103,7 +103,9 @@ def check_algorithm(data: dict, path: str, algorithm: str):
     if not match:
         raise UserError(f"{path}: its policy class is from {module}, not from Stable-Baselines3's DQN or TD3")
     if match[1] != algorithm:
-        found, script = ALGORITHMS.get(match[1], (match[1].upper(), None))
+        # PPO and A2C share common.policies' actor-critic; of the two, only PPO saves a clip range
+        found, script = ALGORITHMS.get(match[1], (match[1].upper(), None)) if match[1] != "common" else \
+            ("PPO" if "clip_range" in data else "A2C", None)
         hint = f": import it with {script}" if script else "; only SB3 DQN and TD3 models are imported"
         raise UserError(f"{path} is an SB3 {found} model, not a {ALGORITHMS[algorithm][0]} one{hint}")
 

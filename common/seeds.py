@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from common.cli import UserError, check_finite
-from common.evaluate import StudentEvaluator
+from common.evaluate import EVAL_WINDOW, StudentEvaluator
 from common.metrics import EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, write_summary
 
 # The stacked parameters are strided views of one (seeds, parameters) tensor, and so are their gradients: autograd warns
@@ -114,6 +114,22 @@ def progress_line(runs: list, global_step: int, total: int, start_time: float, r
     seeds = f" | seeds {len(runs)}" if len(runs) > 1 else ""
     return (f"step {global_step:>8}/{total} | SPS {sps:>5}{seeds} | episodes {sum(len(run.episode_log.returns) for run in runs):>5} "
             f"| mean raw return (last 100) {np.nanmean(means) if np.isfinite(means).any() else np.nan:8.1f}")
+
+
+def result_line(runs: list) -> str:
+    """A script's last line: what README ranks, the student alone's final return (deterministic, the mean of its last
+    EVAL_WINDOW evaluations; sampled beside it), and the training return (its last 100 training episodes' raw return); a pack's
+    the mean over its seeds."""
+    summaries = [run.evaluator.summary() for run in runs]
+    training = np.nanmean([run.episode_log.recent_mean() for run in runs]) if any(run.episode_log.returns for run in runs) else np.nan
+    over = f", the mean over {len(runs)} seeds" if len(runs) > 1 else ""
+    if summaries[0]["eval_final_return"] is None:
+        alone = "student alone not evaluated (--eval-interval 0)"
+    else:
+        final = [np.mean([s[f"eval_final_return{suffix}"] for s in summaries]) for suffix in ("", "_sampled")]
+        alone = (f"final return, student alone {final[0]:.1f} (deterministic, the mean of its last "
+                 f"{min(EVAL_WINDOW, runs[0].evaluator.count)} evaluations; sampled {final[1]:.1f})")
+    return f"done{over}: {alone} | training return (last 100 episodes) {training:.1f}"
 
 
 def close_runs(runs: list):

@@ -13,6 +13,7 @@ import torch.nn as nn
 from common.cli import UserError
 from common.checkpoint import NETWORK_META, check_env_match, check_network_meta, load_checkpoint, load_weights, save_checkpoint
 from common.networks import mlp
+from common.outputs import claim
 
 TEACHERS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "teachers")  # found from any working directory
 
@@ -89,10 +90,10 @@ class CriticTeacher(nn.Module):
         return torch.minimum(*self.critic(obs, self.actor(obs)))
 
 
-def save_teacher(path: str, q_network: QNetwork, meta: dict):
+def save_teacher(path: str, q_network: QNetwork, meta: dict, replace: bool = False):
     missing = [k for k in REQUIRED_META if k not in meta]
     assert not missing, f"teacher metadata lacks {missing}"
-    save_checkpoint(path, "teacher", meta, q_network.state_dict())
+    save_checkpoint(path, "teacher", meta, q_network.state_dict(), replace)
 
 
 def find_teacher(path: str | None, env_id: str) -> str:
@@ -111,15 +112,20 @@ def find_teacher(path: str | None, env_id: str) -> str:
     return path
 
 
+def teacher_json(path: str) -> str:
+    """The JSON beside a teacher file (its test, cost and command); UserError if it would be the teacher file itself."""
+    json_path = os.path.splitext(path)[0] + ".json"
+    if os.path.abspath(json_path) == os.path.abspath(path):
+        raise UserError(f"{path}: a teacher's JSON is written beside it as {os.path.basename(json_path)}, the same file; give the "
+                        "teacher another suffix (.pt)")
+    return json_path
+
+
 def check_overwrite(paths, overwrite: bool):
     """UserError in one line if a teacher file at one of paths, or the JSON beside it, exists and overwrite is not set: a
     command that makes a teacher never replaces one (a shipped one, say) by accident. Called before any training."""
-    if overwrite:
-        return
-    for path in paths:
-        for existing in (path, os.path.splitext(path)[0] + ".json"):
-            if os.path.exists(existing):
-                raise UserError(f"{existing} exists: give --overwrite to replace it (nothing was written)")
+    claim([file for path in paths for file in (path, teacher_json(path))], overwrite)
+
 
 
 # how a loader names the kind of teacher a file holds, and the kind it wanted
@@ -153,10 +159,10 @@ def load_teacher(path: str, env_id: str | None = None, obs_dim: int | None = Non
     return load_kind(path, "dqn", QNetwork, env_id, obs_dim, n_actions)
 
 
-def save_critic_teacher(path: str, teacher: CriticTeacher, meta: dict):
+def save_critic_teacher(path: str, teacher: CriticTeacher, meta: dict, replace: bool = False):
     missing = [k for k in REQUIRED_META if k not in meta]
     assert not missing and meta.get("teacher_kind") == "td3", f"critic teacher metadata lacks {missing or 'teacher_kind'}"
-    save_checkpoint(path, "teacher", meta, teacher.state_dict())
+    save_checkpoint(path, "teacher", meta, teacher.state_dict(), replace)
 
 
 def load_critic_teacher(path: str, env_id: str | None = None, obs_dim: int | None = None, act_dim: int | None = None):

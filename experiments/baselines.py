@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from common.cli import check_flags, parse_args, raise_if_stopped, run_command
+from common.outputs import claim, command_line, regenerates, write_json
 from experiments.suites import ROOT, SUITE_TASKS
 
 RANDOM_SEED_OFFSET = 6_000_000  # held out from every other use of seeds here
@@ -23,7 +24,9 @@ class Args:
     episodes: int = 100
     """episodes a task, uniformly random actions"""
     out: str = BASELINES
-    """where the returns go (JSON), with the command that made them"""
+    """where the returns go (JSON), with the command that made them (an existing file only if this same command made it)"""
+    overwrite: bool = False
+    """replace an existing --out that another command made"""
 
 
 def random_returns(env_id: str, episodes: int) -> list:
@@ -50,6 +53,9 @@ def load() -> dict:
 
 def check_args(args: Args):
     check_flags(args, positive=("episodes",))
+    args.command = command_line("python -m experiments.baselines", sys.argv[1:])
+    args.replace = args.overwrite or regenerates(args.out, args.command)
+    claim([args.out], args.replace)
 
 
 def main(args: Args):
@@ -60,8 +66,7 @@ def main(args: Args):
         tasks[env_id] = dict(mean=float(np.mean(returns)), std=float(np.std(returns, ddof=1)), episodes=len(returns),
                              seeds=f"{RANDOM_SEED_OFFSET}..{RANDOM_SEED_OFFSET + args.episodes - 1}")
         print(env_id, tasks[env_id])
-    with open(args.out, "w") as f:
-        json.dump(dict(command="python -m experiments.baselines " + " ".join(sys.argv[1:]), tasks=tasks), f, indent=1)
+    write_json(args.out, dict(command=args.command, tasks=tasks), args.replace, indent=1)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 modes), the diagnostics a report quotes (from updates.csv) and the run's cost in env steps."""
 
 import csv
+import io
 import json
 import os
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from common.evaluate import read_evaluations
 from common.metrics import SUMMARY_FILE, read_episodes, read_updates
+from common.outputs import write_file
 from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, ROOT, Run, task_threshold
 
 
@@ -158,13 +160,14 @@ def run_metrics(run: Run, runs_dir: str, args, teacher_cost: int) -> dict:
                 code_version=summary.get("code_version", "unknown"), cpu=summary.get("cpu", "unknown"))
 
 
-def write_runs_csv(rows: list, path: str):
+def write_runs_csv(rows: list, path: str, replace: bool = False):
     """Every row, with every column any row has (empty where a run has none), in a fixed order."""
     columns = list(dict.fromkeys(key for row in rows for key in row)) or ["task", "cell"]
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_file(path, text.getvalue(), replace)
 
 
 def teacher_info(path: str) -> dict:

@@ -79,7 +79,7 @@ def regret_sweep(ctx) -> list:
         ax.set_ylabel("student-alone final return, deterministic")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    finish(fig, os.path.join(ctx.args.out_dir, "regret_sweep.png"))
+    finish(fig, ctx, "regret_sweep.png")
     ctx.finishers.append(lambda: sweep_verdicts(ctx, found))
     ctx.values["sweep:alphas"] = f"{min(CONTINUOUS_ALPHAS):g} to {max(CONTINUOUS_ALPHAS):g}"
     ctx.values["sweep:seeds"] = " or ".join(str(n) for n in sorted(sizes))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from common.cli import UserError, raise_if_stopped, warn
 from common.metrics import SUMMARY_FILE
+from common.outputs import create, open_lock
 from experiments.suites import ROOT, Run
 
 
@@ -34,8 +35,18 @@ def is_finished(run: Run, runs_dir: str) -> bool:
 
 def mark_finished(run: Run, runs_dir: str):
     """Record the command that made a run that succeeded: what is_finished compares against."""
-    with open(os.path.join(run.folder(runs_dir), "command.txt"), "w") as f:
+    with create(os.path.join(run.folder(runs_dir), "command.txt")) as f:
         f.write(" ".join(run.command) + "\n")
+
+
+def finish_run(run: Run, code: int, runs_dir: str) -> str | None:
+    """A run's process ended with exit code: None, the run marked finished, if it succeeded and wrote its summary; else why not."""
+    if code != 0:
+        return f"exit {code}"
+    if not os.path.exists(os.path.join(run.folder(runs_dir), SUMMARY_FILE)):
+        return f"exit 0, but it wrote no {SUMMARY_FILE}"
+    mark_finished(run, runs_dir)
+    return None
 
 
 def run_code_version(run: Run, runs_dir: str) -> str:
@@ -95,7 +106,7 @@ class GridLock:
 
     def __init__(self, runs_dir: str):
         self.path = os.path.join(runs_dir, ".reproduce.lock")
-        self.file = open(self.path, "a+")
+        self.file = open_lock(self.path)
         try:
             fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -128,21 +139,22 @@ def start_job(job: Job, runs_dir: str) -> subprocess.Popen:
     for run in job.runs:
         shutil.rmtree(run.folder(runs_dir), ignore_errors=True)
         os.makedirs(run.folder(runs_dir))
-    with open(os.path.join(job.runs[0].folder(runs_dir), "log.txt"), "w") as log:
+    with create(os.path.join(job.runs[0].folder(runs_dir), "log.txt")) as log:
         return subprocess.Popen(job.full_command(runs_dir), cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True, preexec_fn=die_with_parent)
 
 
 def end_job(job: Job, code: int, runs_dir: str, on_done):
-    """A job's process ended: its log in every run's folder, its runs marked finished if it succeeded (a job stops or
-    fails as a whole), and each run reported."""
+    """A job's process ended: its log in every run's folder, each run marked finished if it succeeded and wrote its summary,
+    and reported (on_done(run, why it failed or None, its log))."""
     log = os.path.join(job.runs[0].folder(runs_dir), "log.txt")
+    with open(log, "rb") as f:
+        text = f.read()
     for run in job.runs:
         if run is not job.runs[0] and os.path.isdir(run.folder(runs_dir)):
-            shutil.copyfile(log, os.path.join(run.folder(runs_dir), "log.txt"))
-        if code == 0:
-            mark_finished(run, runs_dir)
-        on_done(run, code, os.path.join(run.folder(runs_dir), "log.txt"))
+            with create(os.path.join(run.folder(runs_dir), "log.txt")) as f:
+                f.write(text.decode(errors="replace"))
+        on_done(run, finish_run(run, code, runs_dir), os.path.join(run.folder(runs_dir), "log.txt"))
 
 
 def stop_runs(procs, grace: float = 15.0):
@@ -179,18 +191,18 @@ def run_processes(jobs: list, args, on_done):
 
 
 class Progress:
-    """One line over the whole grid: done, running, failed, elapsed and an estimate of what remains."""
+    """One line over the whole grid: done, running, failed, elapsed and an estimate of what remains; prefix names the command."""
 
-    def __init__(self, total: int, workers: int):
+    def __init__(self, total: int, workers: int, prefix: str):
         self.total, self.workers, self.done, self.failed, self.start = total, workers, 0, [], time.time()
-        self.last_print = 0.0
+        self.last_print, self.prefix = 0.0, prefix
 
-    def update(self, run=None, code=None, log_path=None):
+    def update(self, run=None, failure=None, log_path=None):
         if run is not None:
             self.done += 1
-            if code != 0:
+            if failure is not None:
                 self.failed.append((run.name, log_path))
-                print(f"\nrun {run.name} failed (exit {code}); its log: {log_path}", flush=True)
+                print(f"\nrun {run.name} failed ({failure}); its log: {log_path}", flush=True)
         if run is None and time.time() - self.last_print < 10:
             return
         self.last_print = time.time()
@@ -198,11 +210,11 @@ class Progress:
         running = min(self.workers, self.total - self.done)
         remaining = (f"remaining ~{elapsed / self.done * (self.total - self.done) / 60:5.1f} min" if self.done
                      else "remaining: known once a run ends")
-        print(f"[reproduce] {self.done}/{self.total} done, {running} running, {len(self.failed)} failed | "
+        print(f"[{self.prefix}] {self.done}/{self.total} done, {running} running, {len(self.failed)} failed | "
               f"elapsed {elapsed / 60:5.1f} min | {remaining}", flush=True)
 
 
-def run_grid(runs: list, args, code_version: str) -> tuple:
+def run_grid(runs: list, args, code_version: str, prefix: str = "reproduce") -> tuple:
     """Run the grid's unfinished runs: (their wall time in seconds, None when none was left to run; failed runs)."""
     todo = [run for run in runs if not is_finished(run, args.runs_dir)]
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already finished; running {len(todo)} "
@@ -215,7 +227,7 @@ def run_grid(runs: list, args, code_version: str) -> tuple:
     if not todo:
         return None, []
     jobs = plan_jobs(todo, args.seeds_per_process)
-    progress = Progress(len(todo), args.workers)
+    progress = Progress(len(todo), args.workers, prefix)
     if args.ray:
         from experiments.ray_backend import run_on_ray  # Ray is imported only when asked for
 
@@ -248,10 +260,14 @@ def check_args(args: Args):
     from common.cli import check_flags
 
     check_flags(args, positive=("workers", "seeds_per_process"))
-    argv = shlex.split(args.command)
+    try:
+        argv = shlex.split(args.command)
+    except ValueError as e:
+        raise UserError(f"--command {args.command!r}: {e}") from None
     if argv[:1] == ["python"]:
         argv = argv[1:]
-    if not argv or not os.path.isfile(os.path.join(ROOT, argv[0])):
+    script = os.path.realpath(os.path.join(ROOT, argv[0])) if argv else ""
+    if not os.path.isfile(script) or os.path.commonpath([script, os.path.realpath(ROOT)]) != os.path.realpath(ROOT):
         raise UserError(f"--command must start with a script of this repo (python <script> ...), not {args.command!r}")
     if "--seed" in argv or "--seeds" in argv:
         raise UserError("--command must not give a seed: --seeds gives them")
@@ -264,13 +280,13 @@ def main(args: Args):
     """Run --command for every seed (resuming finished runs), then print where each run is."""
     from common.checkpoint import provenance
     from common.cli import RunError
-    from common.metrics import writable_dir
+    from common.outputs import writable_dir
 
     stem = os.path.splitext(os.path.basename(args.argv[0]))[0]
     runs = [Run(stem, seed, f"{stem}__seed{seed}", [*args.argv, "--seed", str(seed)]) for seed in args.seeds]
     lock = GridLock(writable_dir(args.runs_dir, "--runs-dir"))
     try:
-        _, failed = run_grid(runs, args, provenance()["code_version"])
+        _, failed = run_grid(runs, args, provenance()["code_version"], "launch")
     finally:
         lock.release()
     for run in runs:

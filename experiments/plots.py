@@ -6,6 +6,7 @@ import numpy as np
 
 from common.evaluate import read_evaluations
 from common.metrics import read_episodes
+from common.outputs import write_with
 from experiments.collect import moving_average
 from experiments.suites import COLORS, task_threshold
 
@@ -51,9 +52,10 @@ def training_band(ax, ctx, cell, grid: np.ndarray):
         plot_band(ax, grid, curves, cell.method, cell.label)
 
 
-def finish(fig, path: str):
+def finish(fig, ctx, name: str):
+    """The figure saved as name in the report's folder (replacing one only as the report may: ctx.replace) and closed."""
     fig.tight_layout()
-    fig.savefig(path, dpi=100, metadata={"Software": None})
+    write_with(os.path.join(ctx.args.out_dir, name), lambda tmp: fig.savefig(tmp, dpi=100, metadata={"Software": None}), ctx.replace)
     pyplot().close(fig)
 
 
@@ -73,7 +75,7 @@ def task_figure(ctx, tasks: list, draw, ylabel: str, path: str):
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize=7)
     fig.suptitle(f"mean ± sample std over {ctx.seeds} seeds", fontsize=9)
-    finish(fig, os.path.join(ctx.args.out_dir, path))
+    finish(fig, ctx, path)
 
 
 def plot_student_alone(ctx, tasks: list, path: str):

@@ -6,8 +6,49 @@ import subprocess
 import sys
 
 from common.cli import UserError, raise_if_stopped
-from experiments.launch import mark_finished
+from common.outputs import write_file
+from experiments.launch import finish_run
 from experiments.suites import ROOT
+
+CONNECT_SECONDS = 30  # an address that does not answer is refused within this, never retried for minutes
+
+
+def probe(address: str):
+    """UserError in one line, before anything is run, if nothing listens at a --ray address (HOST:PORT, ray://HOST:PORT or auto)."""
+    import socket
+
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=CONNECT_SECONDS / 3).close()
+    except ValueError:
+        raise UserError(f"--ray must be HOST:PORT (or auto), not {address!r}") from None
+    except OSError as e:
+        raise UserError(f"cannot reach the Ray cluster at {address}: {e.strerror or e} (nothing was run)") from None
+
+
+def connect(address: str):
+    """ray.init on the cluster at address, the repo shipped as the working dir; UserError in one line if nothing listens
+    there, and a one-line error and exit 1 if it has not answered within CONNECT_SECONDS (ray.init retries for minutes)."""
+    import threading
+
+    import ray
+
+    probe(address)
+
+    def give_up():  # ray.init cannot be interrupted: end the process, as a stop would, in one line
+        os.write(2, f"error: the Ray cluster at {address} did not answer within {CONNECT_SECONDS} s (nothing was run)\n".encode())
+        os._exit(1)
+
+    watchdog = threading.Timer(CONNECT_SECONDS, give_up)
+    watchdog.daemon = True
+    watchdog.start()
+    try:
+        excludes = ["runs/", "results/", ".git/", ".venv/", "*.png"]
+        ray.init(address=address, runtime_env={"working_dir": ROOT, "excludes": excludes}, log_to_driver=False)
+    finally:
+        watchdog.cancel()
 
 
 def remote_run(command: list, run_name: str, run_names: list) -> tuple:
@@ -36,8 +77,7 @@ def run_on_ray(jobs: list, args, on_done):
         import ray
     except ImportError:
         raise UserError("--ray needs ray: pip install -e .[ray]") from None
-    excludes = ["runs/", "results/", ".git/", ".venv/", "*.png"]
-    ray.init(address=args.ray, runtime_env={"working_dir": ROOT, "excludes": excludes}, log_to_driver=False)
+    connect(args.ray)
     task = ray.remote(num_cpus=1)(remote_run)
     pending = {task.remote(job.command(), job.run_name(), [run.name for run in job.runs]): job for job in jobs}
     try:
@@ -51,12 +91,8 @@ def run_on_ray(jobs: list, args, on_done):
                     folder = run.folder(args.runs_dir)
                     shutil.rmtree(folder, ignore_errors=True)
                     for rel, data in outputs[run.name].items():
-                        os.makedirs(os.path.dirname(os.path.join(folder, rel)), exist_ok=True)
-                        with open(os.path.join(folder, rel), "wb") as f:
-                            f.write(data)
-                    if code == 0:
-                        mark_finished(run, args.runs_dir)
-                    on_done(run, code, os.path.join(folder, "log.txt"))
+                        write_file(os.path.join(folder, rel), data)
+                    on_done(run, finish_run(run, code, args.runs_dir), os.path.join(folder, "log.txt"))
             on_done(None, None, None)
     finally:
         for ref in pending:

@@ -11,13 +11,16 @@ import json
 import os
 import re
 import sys
+from dataclasses import dataclass
 
 from common.cli import UserError
+from common.outputs import write_file
 from experiments.suites import ROOT
 
 README = os.path.join(ROOT, "README.md")
 TEMPLATES = os.path.join(ROOT, "experiments", "readme")
 BLOCK = re.compile(r"(<!-- results:([\w-]+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
+MARKER = re.compile(r"<!-- (/?)results:([\w-]+) -->")
 PLACEHOLDER = re.compile(r"\{\{([^{}]+)\}\}")
 
 
@@ -56,6 +59,33 @@ def rewritten(text: str) -> str:
     return BLOCK.sub(lambda m: m.group(1) + render(m.group(2)) + m.group(4), text)
 
 
+def blocks(text: str) -> list:
+    """The names of README's blocks in order; UserError for a marker that opens a block it does not close, closes one it did
+    not open, or a block given twice: the check must never pass over a README whose markers are broken."""
+    names, open_name = [], None
+    for closing, name in MARKER.findall(text):
+        if not closing and open_name is None:
+            open_name = name
+        elif closing and name == open_name:
+            names.append(name)
+            open_name = None
+        else:
+            raise UserError(f"README's marker <!-- {'/' if closing else ''}results:{name} --> is unbalanced"
+                            + (f" (block {open_name} is still open)" if open_name else " (no block of that name is open)"))
+    if open_name is not None:
+        raise UserError(f"README's block {open_name} has no end marker <!-- /results:{open_name} -->")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UserError(f"README has the block(s) {', '.join(twice)} twice")
+    templates = sorted(os.path.splitext(f)[0] for f in os.listdir(TEMPLATES) if f.endswith(".md"))
+    missing, unknown = [t for t in templates if t not in names], [n for n in names if n not in templates]
+    if missing:
+        raise UserError(f"README lacks the block(s) {', '.join(missing)} (experiments/readme/ has their templates)")
+    if unknown:
+        raise UserError(f"README has block(s) with no template in experiments/readme/: {', '.join(unknown)}")
+    return names
+
+
 def update(args=None):
     """Rewrite README's blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     with open(README) as f:
@@ -74,37 +104,40 @@ def update(args=None):
 
     new = BLOCK.sub(one, text)
     if new != text:
-        with open(README, "w") as f:
-            f.write(new)
+        write_file(README, new, replace=True)  # README's blocks regenerated from the committed values: its own artefact
 
 
 def differing() -> list:
-    """The names of the blocks README shows otherwise than the committed data give them."""
+    """The names of the blocks README shows otherwise than the committed data give them (UserError for broken markers)."""
     with open(README) as f:
         text = f.read()
-    names = [m.group(2) for m in BLOCK.finditer(text)]
-    missing = [n for n in names if not os.path.exists(os.path.join(TEMPLATES, f"{n}.md"))]
-    if missing:
-        raise UserError(f"README has block(s) with no template in experiments/readme/: {', '.join(missing)}")
+    blocks(text)
     return [m.group(2) for m in BLOCK.finditer(text) if m.group(3) != render(m.group(2))]
 
 
-def main():
-    if "--check" in sys.argv[1:]:
+@dataclass
+class Args:
+    check: bool = False
+    """change nothing: exit 1, naming the blocks, if README differs from what the committed values give (or its markers are broken)"""
+
+
+def main(args: Args):
+    if args.check:
         bad = differing()
         if bad:
             print(f"error: README's block(s) {', '.join(bad)} differ from what their values give: python -m experiments.readme",
                   file=sys.stderr)
             raise SystemExit(1)
-    else:
-        with open(README) as f:
-            text = f.read()
-        new = rewritten(text)  # every block first: a block that fails leaves README as it was
-        with open(README, "w") as f:
-            f.write(new)
+        print("README's blocks are as the committed values give them")
+        return
+    with open(README) as f:
+        text = f.read()
+    blocks(text)
+    new = rewritten(text)  # every block first: a block that fails leaves README as it was
+    write_file(README, new, replace=True)
 
 
 if __name__ == "__main__":
-    from common.cli import run_command
+    from common.cli import parse_args, run_command
 
-    run_command(lambda _: main(), None)
+    run_command(main, parse_args(Args))

@@ -11,6 +11,7 @@ import numpy as np
 
 from common.cli import UserError
 from common.metrics import SUMMARY_FILE
+from common.outputs import write_file, write_json
 from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
@@ -34,6 +35,7 @@ class Context:
     grid_seconds: float | None
     teachers: dict = field(default_factory=dict)
     values: dict = field(default_factory=dict)  # what the discussion's placeholders name
+    replace: bool = False  # whether its files may replace those in --out-dir (write_report's may_replace)
     finishers: list = field(default_factory=list)  # called once the family is adjusted: values that read adjusted p's
 
     def cell_rows(self, cell) -> list:
@@ -159,30 +161,54 @@ def source_folder(runs: list, args, archive: str) -> str:
     return folder
 
 
-def committed_complete(out_dir: str) -> bool:
-    """Whether the report committed in out_dir had every run it planned."""
+# The flags that choose a report's runs and its statistics (not where or how fast the runs are made): its grid.
+GRID_FLAGS = ("suite", "methods", "seeds", "total_timesteps", "alpha", "teacher", "window", "threshold", "matched_budget_steps",
+              "bootstrap_resamples")
+
+
+def grid_of(args) -> dict:
+    return {name: list(value) if isinstance(value := getattr(args, name, None), tuple) else value for name in GRID_FLAGS}
+
+
+def recorded_values(out_dir: str) -> dict:
+    """The values.json of the report in out_dir ({} if it has none)."""
     path = os.path.join(out_dir, "values.json")
     if not os.path.exists(path):
-        return False
+        return {}
     with open(path) as f:
-        values = json.load(f)
-    return values.get("runs_finished") == values.get("runs_planned")
+        return json.load(f)
+
+
+def may_replace(args, runs_missing: int | None = None) -> bool:
+    """Whether this report may write over the files in --out-dir (common.outputs): where none is there, with --overwrite, in the
+    scratch folder of a grid that is not its suite's own, or as the same grid's report from all its runs. Otherwise a UserError
+    saying why; runs_missing None (before the grid has run) checks the grid alone."""
+    if args.overwrite or getattr(args, "scratch_out", False) or not os.path.exists(os.path.join(args.out_dir, "report.md")):
+        return True
+    recorded = recorded_values(args.out_dir).get("grid")
+    if recorded != grid_of(args):
+        differ = ", ".join(f"{k} {recorded.get(k)!r}" for k, v in grid_of(args).items() if recorded.get(k) != v) if recorded else "no grid"
+        raise UserError(f"{args.out_dir} holds the report of another grid ({differ}): not replaced (give --overwrite, or another "
+                        "--out-dir; nothing was written)")
+    if runs_missing:
+        raise UserError(f"{runs_missing} of this grid's runs are missing: the report in {args.out_dir} is not replaced by a report of "
+                        "fewer runs (give --overwrite to write it anyway; nothing was written)")
+    return True
 
 
 def write_report(args, grid_seconds: float | None, made: dict, sections: list, title: str) -> list:
     """Every section in order, the family adjusted, report.md and runs.csv written, the archive written from a complete runs
-    folder. A report of incomplete runs never replaces a complete committed one unless --allow-incomplete."""
+    folder. It replaces a report in --out-dir only as may_replace allows: the same grid's, from all its runs."""
     cells = plan_cells(args)
     runs = [cell.run(seed) for cell in cells for seed in cell_seeds(cell, args.seeds)]
     archive = os.path.join(args.out_dir, store.ARCHIVE)
     folder = source_folder(runs, args, archive)
     teachers = {c.teacher_file: teacher_info(c.teacher_file) for c in cells if c.teacher_file}
     rows = collect_rows(runs, folder, args, {path: t["cost"] for path, t in teachers.items()})
-    if len(rows) < len(runs) and committed_complete(args.out_dir) and not args.allow_incomplete:
-        raise UserError(f"{len(runs) - len(rows)} of {len(runs)} runs are missing, and the committed report in {args.out_dir} is complete: "
-                        "not replaced (give --allow-incomplete to write it anyway)")
-    ctx = Context(args, cells, runs, rows, folder, Family(args.bootstrap_resamples), made, grid_seconds, teachers)
-    ctx.values.update(runs_planned=len(runs), runs_finished=len(rows), seeds=len(args.seeds), steps=f"{args.total_timesteps // 1000}k",
+    replace = may_replace(args, len(runs) - len(rows))
+    ctx = Context(args, cells, runs, rows, folder, Family(args.bootstrap_resamples), made, grid_seconds, teachers, replace=replace)
+    ctx.values.update(grid=grid_of(args), runs_planned=len(runs), runs_finished=len(rows), seeds=len(args.seeds),
+                      steps=f"{args.total_timesteps // 1000}k",
                       smallest_p=fmt_p(smallest_p(len(args.seeds), len(args.seeds))), alpha=f"{args.alpha:g}", window=args.window)
     body = []
     for section in sections:
@@ -191,14 +217,11 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
     discussion = render_discussion(os.path.join(args.out_dir, "discussion.md"), ctx)
     if discussion:
         lines += ["", "## Discussion", ""] + discussion
-    os.makedirs(args.out_dir, exist_ok=True)
-    with open(os.path.join(args.out_dir, "report.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    write_runs_csv(rows, os.path.join(args.out_dir, "runs.csv"))
+    write_file(os.path.join(args.out_dir, "report.md"), "\n".join(lines) + "\n", replace)
+    write_runs_csv(rows, os.path.join(args.out_dir, "runs.csv"), replace)
     if len(rows) == len(runs):  # every run's data, from wherever it was read
-        store.write_archive(archive, folder, [run.name for run in runs])
-    with open(os.path.join(args.out_dir, "values.json"), "w") as f:
-        json.dump(ctx.values, f, indent=1, sort_keys=True)
+        store.write_archive(archive, folder, [run.name for run in runs], replace)
+    write_json(os.path.join(args.out_dir, "values.json"), ctx.values, replace, indent=1, sort_keys=True)
     print(f"report written to {os.path.join(args.out_dir, 'report.md')}")
     return rows
 

@@ -9,7 +9,6 @@ teacher's own and the learner's (0.99; where they differ, PRM's shaping is off b
     python -m experiments.residual --out results/controls/residual.json
 """
 
-import json
 import os
 import sys
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from common.cli import check_flags, parse_args, raise_if_stopped, run_command
+from common.outputs import claim, command_line, regenerates, write_json
 from experiments.suites import ROOT
 
 RESIDUAL_SEED_OFFSET = 5_000_000  # held out from every other use of seeds here
@@ -28,7 +28,9 @@ LEARNER_GAMMA = 0.99  # ppo_prm.py's gamma, the paper's
 @dataclass
 class Args:
     out: str = "results/controls/residual.json"
-    """where the measurement goes (JSON), with the command that made it"""
+    """where the measurement goes (JSON), with the command that made it (an existing file only if this same command made it)"""
+    overwrite: bool = False
+    """replace an existing --out that another command made"""
     episodes: int = 20
     """episodes a task and policy"""
     env_ids: tuple[str, ...] = ("LunarLander-v3", "MountainCar-v0")
@@ -83,15 +85,16 @@ def measure(env_id: str, policy: str, episodes: int) -> dict:
 
 def check_args(args: Args):
     check_flags(args, positive=("episodes",))
+    args.out = os.path.join(ROOT, args.out) if not os.path.isabs(args.out) else args.out
+    args.command = command_line("python -m experiments.residual", sys.argv[1:])
+    args.replace = args.overwrite or regenerates(args.out, args.command)
+    claim([args.out], args.replace)
 
 
 def main(args: Args):
     torch.set_num_threads(1)
     rows = [measure(env_id, policy, args.episodes) for env_id in args.env_ids for policy in ("greedy", "epsilon0.3", "random")]
-    out = os.path.join(ROOT, args.out) if not os.path.isabs(args.out) else args.out
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(dict(command="python -m experiments.residual " + " ".join(sys.argv[1:]), rows=rows), f, indent=1)
+    write_json(args.out, dict(command=args.command, rows=rows), args.replace, indent=1)
     for row in rows:
         print(row)
 

@@ -217,7 +217,7 @@ def aggregate(ctx) -> list:
     ax.set_ylabel("share of runs with a score above tau")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    finish(fig, f"{ctx.args.out_dir}/profile.png")
+    finish(fig, ctx, "profile.png")
     return ["## Across the tasks", "",
             "Each run's deterministic final return, normalised per task as (return - random) / (teacher - random): 0 is the random "
             "policy's return (`results/random_baselines.json`: " + ", ".join(f"{t.env_id} {random[t.env_id]:.1f}" for t in tasks)

@@ -12,11 +12,13 @@ import os
 import tarfile
 import tempfile
 
+from common.outputs import write_file
+
 ARCHIVE = "runs.tar.xz"
 KEPT = ("episodes.csv", "eval.csv", "updates.csv", "summary.json", "command.txt")
 
 
-def write_archive(path: str, runs_dir: str, names: list):
+def write_archive(path: str, runs_dir: str, names: list, replace: bool = False):
     """The kept files of the named runs (folders under runs_dir) as one archive at path, written atomically."""
     buffer = io.BytesIO()
     with tarfile.open(fileobj=buffer, mode="w", format=tarfile.USTAR_FORMAT) as tar:
@@ -30,10 +32,7 @@ def write_archive(path: str, runs_dir: str, names: list):
                 info = tarfile.TarInfo(f"{name}/{kept}")
                 info.size, info.mtime, info.mode, info.uid, info.gid, info.uname, info.gname = len(data), 0, 0o644, 0, 0, "", ""
                 tar.addfile(info, io.BytesIO(data))
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(lzma.compress(buffer.getvalue(), preset=9))
-    os.replace(tmp, path)
+    write_file(path, lzma.compress(buffer.getvalue(), preset=9), replace)
 
 
 def archive_names(path: str) -> set:

@@ -9,7 +9,7 @@ import numpy as np
 from common.evaluate import read_evaluations
 from experiments.collect import break_even, return_at_budget
 from experiments.plots import errorbar, finish, plot_band, pyplot, reference_band
-from experiments.suites import (ALPHAS, CONTROLS, EVAL_INTERVAL, LUNAR, ROOT, SUITE_TASKS, WEAK_ALPHAS,
+from experiments.suites import (ALPHAS, CONTROLS, EVAL_INTERVAL, LUNAR, ROOT, SUITE_TASKS, suite_home, WEAK_ALPHAS,
                                 WEAK_RUNG, Cell,
                                 ladder_teacher, shipped_teacher, study_teachers, teacher_label)
 from experiments.tables import fmt_mean_std, per_seed, table
@@ -127,7 +127,7 @@ def plot_strength(ctx, teachers, users, ppo_finals):
     ax.set_ylabel("student-alone final return, deterministic")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    finish(fig, os.path.join(ctx.args.out_dir, "strength.png"))
+    finish(fig, ctx, "strength.png")
 
 
 def long_ppo(ctx):
@@ -220,7 +220,7 @@ def plot_budget(ctx, evaluations: list, points: list):
     ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    finish(fig, os.path.join(ctx.args.out_dir, "budget.png"))
+    finish(fig, ctx, "budget.png")
 
 
 def study_alpha(ctx) -> list:
@@ -248,7 +248,7 @@ def study_alpha(ctx) -> list:
     ax.set_ylabel("student-alone final return, deterministic")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    finish(fig, os.path.join(ctx.args.out_dir, "alpha.png"))
+    finish(fig, ctx, "alpha.png")
     return ["## 3. PRM's alpha", "", "PRM (regret) with r - alpha * regret, every other flag the paper's, against PPO alone.", "",
             *table(["teacher", "alpha", "final return", "against PPO", "per seed"], rows), "", "![final return against alpha](alpha.png)"]
 
@@ -290,7 +290,7 @@ def controls(ctx) -> list:
 
 
 def residual(ctx) -> list:
-    path = os.path.join(ctx.args.out_dir, "residual.json")
+    path = os.path.join(suite_home(ctx.args.suite), "residual.json")
     if not os.path.exists(path):
         return ["", "The teacher's Bellman residual: not measured yet (`python -m experiments.residual`)."]
     with open(path) as f:
@@ -321,7 +321,7 @@ def load_tuned(args) -> dict:
 
     tuned, budgets = {}, {}
     for method in args.methods:
-        path = os.path.join(args.out_dir, f"{method}.json")
+        path = os.path.relpath(os.path.join(suite_home(args.suite), f"{method}.json"))
         if not os.path.exists(path):
             raise UserError(f"{path} is missing: python tune.py --method {method} --out {path} first (README shows the study's commands)")
         with open(path) as f:
@@ -343,7 +343,7 @@ def tuning(ctx) -> list:
 
     rows, comparisons, tuned_cells = [], [], {}
     for method in ctx.args.methods:
-        with open(os.path.join(ctx.args.out_dir, f"{method}.json")) as f:
+        with open(os.path.join(suite_home(ctx.args.suite), f"{method}.json")) as f:
             summary = json.load(f)
         default = cell_like(ctx, method=method, task=LUNAR, flags=(), alpha=1.0)
         key = tuned_cell(method, LUNAR, ctx.args.total_timesteps, summary["best"]["params"]).key

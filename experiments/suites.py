@@ -8,6 +8,7 @@ import os
 from dataclasses import dataclass, field
 
 from common.cli import UserError
+from common.evaluate import EVAL_WINDOW  # noqa: F401  the student-alone final return's evaluations, read by the reports
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the repo: runs start there, locally and on Ray
 PAPER_SEEDS = (42, 100, 250, 500, 1000)
@@ -108,7 +109,6 @@ TUNING_SEEDS = (11, 12, 13)
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
 EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
 EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
-EVAL_WINDOW = 3  # evaluations in the student-alone final return: 3 x 10 distinct start states a mode
 
 
 def repo_relative(path: str) -> str:
@@ -236,6 +236,11 @@ def resolve_suite(args):
     if args.out_dir is None:
         args.out_dir = SUITE_OUT[args.suite]
     return args
+
+
+def suite_home(suite: str) -> str:
+    """The suite's committed folder: its report, and the inputs it reads (tune.py's summaries, the measured residual)."""
+    return os.path.join(ROOT, SUITE_OUT[suite])
 
 
 def base_cells(args) -> list:

@@ -3,3 +3,12 @@
 import os
 
 os.environ["WANDB_MODE"] = "offline"  # --track in a test never reaches the network
+
+
+def pytest_runtest_logreport(report):
+    """With STEPSCORER_SKIPPED set to a file, each skipped test's id is appended to it: .ci/run runs README's test command with
+    no extras installed, then installs them and reruns exactly the tests that skipped (pytest @file)."""
+    path = os.environ.get("STEPSCORER_SKIPPED")
+    if path and report.skipped:
+        with open(path, "a") as f:
+            f.write(report.nodeid + "\n")

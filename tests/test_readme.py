@@ -1,12 +1,10 @@
 """Every command README shows works as written: each is run with flags appended that shrink it to seconds and send
 its outputs to a scratch folder (later flags win, so README's own values are overridden, not removed)."""
 
-import glob
 import importlib.util
 import os
 import re
 import shlex
-import shutil
 
 import pytest
 
@@ -64,10 +62,6 @@ def shrunk(command: str, scratch: str):
     elif script == "reproduce.py":
         extra = ["--seeds", "1", "--total-timesteps", "256", "--matched-budget-steps", "512", "--bootstrap-resamples", "100",
                  "--runs-dir", runs, "--out-dir", out]
-        if "tuning" in argv:  # the suite reads each method's tune.py summary from its report's folder: the committed ones
-            os.makedirs(out, exist_ok=True)
-            for path in glob.glob(os.path.join(ROOT, "results", "tuning", "*.json")):
-                shutil.copy(path, out)
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1", "--out", os.path.join(scratch, "speed.md")]
         extra += ["--pack-sizes", "1", "2"] if "seeds" in argv else []

@@ -264,9 +264,8 @@ def test_a_block_that_cannot_be_rendered_leaves_readme_as_it_was(tmp_path, monke
     monkeypatch.setattr(readme, "ROOT", str(tmp_path))
     monkeypatch.setattr(readme, "README", str(tmp_path / "README.md"))
     monkeypatch.setattr(readme, "TEMPLATES", str(tmp_path / "experiments" / "readme"))
-    monkeypatch.setattr(sys, "argv", ["readme"])
     with pytest.raises(UserError, match="values.json is missing"):
-        readme.main()
+        readme.main(readme.Args())
     assert (tmp_path / "README.md").read_text() == readme_text
 
 
@@ -347,16 +346,18 @@ def test_a_report_rewritten_from_its_archive_alone_is_the_same_and_never_replace
     for name, text in committed.items():
         body = [line for line in text.splitlines() if not line.startswith(("- command:", "- date:"))]
         assert [line for line in (out / name).read_text().splitlines() if not line.startswith(("- command:", "- date:"))] == body, name
-    # with one run gone from both the folder and the archive's cover, a complete report is not replaced
+    # a report is replaced only by the same grid's from all its runs: not by another grid's, nor by one with a run gone
     assert run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out)).returncode == 0
-    shutil.rmtree(runs / "LunarLander-v3__prm__2k__seed2")
-    store.write_archive(str(tmp_path / "partial.tar.xz"), str(runs), [p.name for p in runs.iterdir() if p.is_dir()])
     report = (out / "report.md").read_text()
     more = [*TINY, "--seeds", "1", "2", "3", "--report-only", "--runs-dir", str(runs), "--out-dir", str(out)]
     refused = run_script("reproduce.py", *more)
-    assert refused.returncode == 2 and "not replaced (give --allow-incomplete" in refused.stderr, refused.stderr
+    assert refused.returncode == 2 and "holds the report of another grid (seeds [1, 2])" in refused.stderr, refused.stderr
+    shutil.rmtree(runs / "LunarLander-v3__prm__2k__seed2")
+    os.remove(out / "runs.tar.xz")  # nothing to read the missing run from
+    fewer = run_script("reproduce.py", *TINY, "--report-only", "--runs-dir", str(runs), "--out-dir", str(out))
+    assert fewer.returncode == 2 and "1 of this grid's runs are missing" in fewer.stderr, fewer.stderr
     assert (out / "report.md").read_text() == report
-    assert run_script("reproduce.py", *more, "--allow-incomplete").returncode == 0
+    assert run_script("reproduce.py", *more, "--overwrite").returncode == 0
     assert "**missing run** LunarLander-v3__prm__2k__seed3" in (out / "report.md").read_text()
 
 

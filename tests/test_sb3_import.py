@@ -10,7 +10,7 @@ import zipfile
 import pytest
 import torch
 
-sb3 = pytest.importorskip("stable_baselines3")  # an optional extra
+sb3 = pytest.importorskip("stable_baselines3")  # an optional extra: skipped, saying so, on README's install
 
 import train_teacher  # noqa: E402
 import train_teacher_td3  # noqa: E402
@@ -210,6 +210,10 @@ BROKEN = [
                                                            "__module__": "stable_baselines3.sac.policies"}),
      "is an SB3 SAC model, not a DQN one; only SB3 DQN and TD3 models are imported"),
     ("no policy class", "dqn", "CartPole-v1", lambda good, bad: with_data(good, bad, policy_class=None), "its data names no policy class"),
+    ("a PPO", "dqn", "CartPole-v1", lambda good, bad: saved(sb3.PPO("MlpPolicy", "CartPole-v1", n_steps=8, batch_size=8), bad),
+     "is an SB3 PPO model, not a DQN one; only SB3 DQN and TD3 models are imported"),
+    ("an A2C", "td3", "Pendulum-v1", lambda good, bad: saved(sb3.A2C("MlpPolicy", "Pendulum-v1", n_steps=8), bad),
+     "is an SB3 A2C model, not a TD3 one; only SB3 DQN and TD3 models are imported"),
     ("a DQN to the TD3 script", "td3<dqn", "Pendulum-v1", copied,
      "is an SB3 DQN model, not a TD3 one: import it with train_teacher.py"),
     ("a TD3 to the DQN script", "dqn<td3", "Pendulum-v1", copied,

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,7 +41,7 @@ def write_eval(folder, evaluations: dict, sampled_offset=1000.0):
 # ------------------------------------------------------------------ the spaces and the objective
 
 
-def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_defaults_and_refuses_a_missing_study(tmp_path):
+def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_defaults_and_refuses_a_missing_study(tmp_path, monkeypatch):
     import reproduce
     from experiments import studies, suites
 
@@ -49,6 +50,7 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
         (tmp_path / f"{method}.json").write_text(json.dumps({"best": {"params": params, "value": 1.0}, "trials": [{}], "plan": plan}))
+    monkeypatch.setitem(suites.SUITE_OUT, "tuning", str(tmp_path))  # the suite reads tune.py's summaries from its own folder
     args = cli.parse_args(reproduce.Args, ["--suite", "tuning", "--out-dir", str(tmp_path), "--report-only"])
     reproduce.check_args(args)
     cells = suites.plan_cells(args)
@@ -122,10 +124,13 @@ def test_a_bad_flag_is_refused_in_one_line_before_anything_is_written(argv, says
 
 
 def test_a_missing_extra_is_refused_naming_it(tmp_path, capsys, monkeypatch):
+    """Each extra missing alone, the others there (installed or not: README's install has none of them)."""
     real = importlib.util.find_spec
     monkeypatch.setattr(tune, "main", lambda args: pytest.fail("a refused command ran"))
+    extras = ("optuna", "ray", "ray.tune")
     for missing, argv in (("optuna", []), ("ray", ["--ray", "127.0.0.1:1"])):
-        monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a, m=missing: None if name == m else real(name, *a))
+        monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a, m=missing: None if name == m else (
+            real(name, *a) or (importlib.machinery.ModuleSpec(name, None) if name in extras else None)))
         code, err = run_in_process(tune, ["--runs-dir", str(tmp_path / "runs"), *argv], capsys)
         assert code == 2 and f"needs {missing}: pip install -e .[tune] (nothing was run)" in err and err.count("\n") == 1, err
     assert not (tmp_path / "runs").exists()
@@ -173,6 +178,8 @@ def fake_start_job(stop_at=None):
             cli._stop_requested = True
             return FakeProc(running=True)
         write_eval(folder, {512: [0.0 if lr < 1e-4 else 100 * lr / 1e-4 + run.seed]})
+        if ent <= 0.05:  # a run that succeeds writes its summary last
+            (Path(folder) / "summary.json").write_text("{}")
         return FakeProc(1 if ent > 0.05 else 0)
 
     return start
@@ -197,7 +204,7 @@ def test_the_local_loop_prunes_on_seeds_fails_a_trial_and_goes_on_and_resumes(tm
     assert trials[0].value == pytest.approx(301.5) and trials[0].intermediate_values == {1: pytest.approx(301), 2: pytest.approx(301.5)}
     assert trials[2].intermediate_values == {1: 0.0}  # below the median of the two finished trials after one seed: not run further
     assert os.listdir(tmp_path / "runs" / name) and not (tmp_path / "runs" / name / "trial0002__seed2").exists()
-    assert "seed 1 exited 1; its log:" in trials[3].user_attrs["error"] and "trial 3 failed: seed 1 exited 1" in out
+    assert "seed 1 failed (exit 1); its log:" in trials[3].user_attrs["error"] and "trial 3 failed: seed 1 failed (exit 1)" in out
     assert "best: trial 1, 501.50" in out and "--learning-rate 0.0005" in out
     summary = json.load(open(tmp_path / "summary.json"))
     assert summary["best"]["number"] == 1 and summary["best"]["params"] == {"learning-rate": 5e-4, "ent-coef": 0.01}

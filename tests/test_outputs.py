@@ -1,0 +1,302 @@
+"""Nothing is overwritten, by construction: every write goes through common.outputs, and each command replaces a file only
+with --overwrite or when it regenerates its own artefact. Each case here was a fall found on a fresh clone."""
+
+import ast
+import glob
+import json
+import os
+
+import pytest
+
+import reproduce
+import tune
+from common import cli, outputs
+from common.cli import UserError
+from experiments import launch, readme, report, suites
+from tests.helpers import ROOT, run_in_process, run_script
+
+TINY_GRID = ["--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "2048", "--workers", "2", "--bootstrap-resamples", "100"]
+
+# ------------------------------------------------------------------ one write guard
+
+# calls that write a file: a module's function, or a method whatever its object; any of them, an open() in a writing mode or
+# a tarfile opened to write, outside common/outputs.py bypasses the guard
+WRITING_FUNCTIONS = {"os": {"replace", "rename", "symlink", "link"}, "shutil": {"copy", "copyfile", "copy2", "copytree", "move"},
+                     "json": {"dump"}, "torch": {"save"}, "np": {"save", "savez", "savetxt"}, "pickle": {"dump"}}
+WRITING_METHODS = {"write_text", "write_bytes", "savefig", "symlink_to", "to_csv"}
+ALLOWED = {"common/outputs.py": None,  # the guard itself
+           "experiments/report.py": {"symlink"},  # a finished run linked into a temporary folder of the archive's runs
+           "tests/conftest.py": None}  # the skipped tests' ids for .ci/run
+
+
+def writes_outside_the_guard(path: str, text: str) -> list:
+    """(line, what) of each write in a file's source that does not go through common.outputs. A savefig or torch.save handed
+    to outputs.write_with as a lambda is the guard's."""
+    tree, found = ast.parse(text), []
+    guarded = {id(node) for call in ast.walk(tree) if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "write_with"
+               for node in ast.walk(call)}
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call) or id(node) in guarded:
+            continue
+        func = node.func
+        name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
+        owner = getattr(func.value, "id", None) if isinstance(func, ast.Attribute) else None
+        modes = [a.value for a in node.args[1:2] + [k.value for k in node.keywords if k.arg == "mode"] if isinstance(a, ast.Constant)]
+        writing_mode = any(isinstance(m, str) and (m[:1] in ("w", "a", "x") or "+" in m) for m in modes)
+        in_memory = any(k.arg == "fileobj" for k in node.keywords)  # a tarfile built in a buffer, which outputs then writes
+        if (name == "open" and writing_mode and not in_memory and owner in (None, "tarfile")) or name in WRITING_METHODS \
+                or name in WRITING_FUNCTIONS.get(owner, ()):
+            if name not in (ALLOWED.get(path) or ()):
+                found.append((node.lineno, f"{owner + '.' if owner else ''}{name}"))
+    return found
+
+
+def test_every_write_goes_through_the_guard():
+    sources = [p for p in glob.glob(os.path.join(ROOT, "**", "*.py"), recursive=True)
+               if "/.venv/" not in p and "/runs/" not in p and not os.path.relpath(p, ROOT).startswith("tests/test_")]
+    bypasses = []
+    for path in sources:
+        rel = os.path.relpath(path, ROOT)
+        if rel in ALLOWED and ALLOWED[rel] is None:
+            continue
+        bypasses += [f"{rel}:{line} {what}" for line, what in writes_outside_the_guard(rel, open(path).read())]
+    assert bypasses == [], "writes that bypass common.outputs:\n" + "\n".join(bypasses)
+
+
+def test_the_scan_finds_each_kind_of_write_it_looks_for():
+    """The scan above must be able to fail: each way of writing is found, the guarded ones are not."""
+    text = "\n".join(["open(p, 'w')", "open(p, mode='a')", "open(p, 'x')", "open(p, 'r+')", "json.dump(v, f)", "torch.save(x, p)",
+                      "fig.savefig(p)", "os.replace(a, b)", "shutil.copyfile(a, b)", "Path(p).write_text('x')",
+                      "tarfile.open(p, 'w:xz')", "os.symlink(a, b)",
+                      "open(p)", "open(p, 'rb')", "s.replace('a', 'b')", "copy.copy(args)", "tarfile.open(p, 'r:xz')",
+                      "write_with(p, lambda tmp: torch.save(x, tmp), False)"])
+    assert [line for line, _ in writes_outside_the_guard("x.py", text)] == list(range(1, 13))
+
+
+def test_write_file_never_replaces_without_leave_and_leaves_no_temporary_file(tmp_path):
+    path = tmp_path / "a.md"
+    outputs.write_file(str(path), "first")
+    with pytest.raises(UserError, match="a.md exists: give --overwrite to replace it"):
+        outputs.write_file(str(path), "second")
+    assert path.read_text() == "first"
+    outputs.write_file(str(path), b"third", replace=True)
+    assert path.read_text() == "third" and sorted(os.listdir(tmp_path)) == ["a.md"]
+    with pytest.raises(UserError, match="is a folder"):
+        outputs.claim([str(tmp_path)])
+
+
+# ------------------------------------------------------------------ reports: only the same grid's, from all its runs
+
+
+def test_a_grid_that_is_not_its_suites_own_reports_into_scratch_said_in_one_line(tmp_path, capsys):
+    args = cli.parse_args(reproduce.Args, [*TINY_GRID, "--runs-dir", str(tmp_path)])
+    reproduce.resolve_out_dir(args)
+    assert args.out_dir == os.path.join(str(tmp_path), "reports", "paper") and args.scratch_out
+    said = capsys.readouterr().out
+    assert said.count("\n") == 1 and "not the paper suite's own (--methods, --seeds, --total-timesteps, --bootstrap-resamples" in said
+    own = cli.parse_args(reproduce.Args, ["--suite", "sparse", "--workers", "1", "--seeds-per-process", "10"])  # how, not what
+    reproduce.resolve_out_dir(own)
+    assert own.out_dir is None and suites.resolve_suite(own).out_dir == "results/sparse"
+
+
+def committed(folder: str) -> dict:
+    return {p: (os.path.getsize(p), os.path.getmtime(p)) for p in glob.glob(os.path.join(ROOT, folder, "*"))}
+
+
+@pytest.mark.slow
+def test_a_trial_grid_and_its_report_only_never_touch_the_committed_suite(tmp_path):
+    before = committed("results/paper") | {os.path.join(ROOT, "README.md"): (os.path.getsize(os.path.join(ROOT, "README.md")),
+                                                                             os.path.getmtime(os.path.join(ROOT, "README.md")))}
+    for extra in ([], ["--report-only"]):
+        result = run_script("reproduce.py", *TINY_GRID, "--runs-dir", str(tmp_path), *extra)
+        assert result.returncode == 0, result.stderr
+        assert f"its report goes to {tmp_path}/reports/paper, not results/paper" in result.stdout
+    assert (tmp_path / "reports" / "paper" / "report.md").exists()
+    assert committed("results/paper") | {k: v for k, v in before.items() if k.endswith("README.md")} == before
+
+
+def test_another_grids_report_is_refused_before_any_run_and_the_same_grid_with_fewer_runs_after(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    args = cli.parse_args(reproduce.Args, [*TINY_GRID, "--out-dir", str(out)])
+    suites.resolve_suite(args)
+    assert report.may_replace(args)  # nothing there yet
+    (out / "report.md").write_text("the committed report")
+    (out / "values.json").write_text(json.dumps({"grid": {**report.grid_of(args), "seeds": [1, 2, 3]}}))
+    with pytest.raises(UserError, match=r"holds the report of another grid \(seeds \[1, 2, 3\]\): not replaced"):
+        report.may_replace(args)
+    (out / "values.json").write_text(json.dumps({"grid": report.grid_of(args)}))
+    assert report.may_replace(args) and report.may_replace(args, 0)
+    with pytest.raises(UserError, match="2 of this grid's runs are missing: the report in .* is not replaced"):
+        report.may_replace(args, 2)
+    args.overwrite = True
+    assert report.may_replace(args, 2)
+    (out / "values.json").unlink()  # a report that records no grid is another grid's
+    args.overwrite = False
+    with pytest.raises(UserError, match="another grid \\(no grid\\)"):
+        report.may_replace(args)
+
+
+def test_every_committed_report_records_its_suites_own_grid():
+    """So that `python reproduce.py --suite S` (and --report-only) regenerates it, and nothing else replaces it."""
+    for suite, folder in suites.SUITE_OUT.items():
+        values = report.recorded_values(os.path.join(ROOT, folder))
+        own = suites.resolve_suite(reproduce.Args(suite=suite))
+        assert values.get("grid") == report.grid_of(own), suite
+
+
+# ------------------------------------------------------------------ other outputs
+
+
+def test_an_existing_tune_out_is_refused_unless_it_is_this_studys_own(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(tune, "main", lambda args: pytest.fail("a refused command ran"))
+    committed_study = os.path.join(ROOT, "results", "tuning", "prm.json")
+    before = os.path.getmtime(committed_study)
+    code, err = run_in_process(tune, ["--method", "prm", "--n-trials", "8", "--no-prune", "--out", committed_study,
+                                      "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code == 2 and "prm.json exists: give --overwrite to replace it (nothing was written)" in err, err
+    assert os.path.getmtime(committed_study) == before and not (tmp_path / "runs").exists()
+    storage = tmp_path / "s.db"
+    storage.write_bytes(b"")  # an empty file is an empty sqlite database
+    out = tmp_path / "summary.json"
+    out.write_text(json.dumps({"study": "ppo__LunarLander-v3__512", "storage": f"sqlite:///{storage}", "trials": []}))
+    argv = ["--method", "ppo", "--total-timesteps", "512", "--storage", f"sqlite:///{storage}", "--out", str(out)]
+    args = cli.parse_args(tune.Args, argv)
+    tune.check_args(args)  # this study's own summary: a rerun resumes it and rewrites it
+    assert args.replace_out
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda p: p.mkdir(), "is a folder, not a sqlite file"),
+    (lambda p: p.write_text("not a database"), "is not a sqlite database"),
+])
+def test_a_storage_that_is_no_sqlite_file_is_refused_in_one_line(tmp_path, capsys, make, message):
+    make(tmp_path / "s.db")
+    code, err = run_in_process(tune, ["--storage", f"sqlite:///{tmp_path / 's.db'}", "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code == 2 and err.startswith("error:") and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_teacher_and_its_json_can_never_be_the_same_path(tmp_path):
+    result = run_script("train_teacher.py", "--import-sb3", str(tmp_path / "model.zip"), "--env-id", "CartPole-v1", "--save-path",
+                        str(tmp_path / "x.json"))
+    assert result.returncode == 2 and "a teacher's JSON is written beside it as x.json, the same file" in result.stderr, result.stderr
+    assert result.stderr.count("\n") == 1 and not os.listdir(tmp_path)
+
+
+def test_a_benchmark_replaces_only_its_own_table(tmp_path, monkeypatch):
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import speed
+
+    out = tmp_path / "speed.md"
+    out.write_text("table")
+    (tmp_path / "speed.json").write_text(json.dumps({"command": f"python benchmarks/speed.py --suite td3 --out {out}"}))
+    for argv, replace in ((["--suite", "td3", "--out", str(out)], True), (["--suite", "td3", "--out", str(out), "--overwrite"], True),
+                          (["--suite", "td3", "--out", str(out), "--total-timesteps", "1000"], False)):
+        monkeypatch.setattr(sys, "argv", ["speed.py", *argv])
+        args = cli.parse_args(speed.Args, argv)
+        if replace:
+            speed.check_args(args)
+            assert args.replace and args.command == f"python benchmarks/speed.py --suite td3 --out {out}" + (
+                "" if "--total-timesteps" not in argv else " --total-timesteps 1000")
+        else:
+            with pytest.raises(UserError, match="speed.md exists: give --overwrite"):
+                speed.check_args(args)
+
+
+# ------------------------------------------------------------------ one line, exit 2, nothing written
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["ppo_baseline.py", "--seeds", "-1", "2"], "--seeds must be in 0..4294967295, not -1"),
+    (["ppo_baseline.py", "--seeds", "2", "-1"], "--seeds must be in 0..4294967295, not -1"),
+    (["ppo_baseline.py", "--seeds", str(2**40)], f"--seeds must be in 0..4294967295, not {2**40}"),
+    (["ppo_prm.py", "--seed", "-3"], "--seed must be in 0..4294967295, not -3"),
+    (["ppo_continuous.py", "--seed", str(2**32)], f"--seed must be in 0..4294967295, not {2**32}"),
+    (["train_teacher.py", "--seed", "-1"], "--seed must be in 0..4294967295"),
+    (["reproduce.py", "--seeds", "1", "-2"], "--seeds must be in 0..4294967295, not -2"),
+    (["reproduce.py", "--methods"], "--methods needs at least one method"),
+    (["tune.py", "--seeds", str(2**33)], "--seeds must be in 0..4294967295"),
+    (["tune.py", "--sampler-seed", "-1"], "--sampler-seed must be in 0..4294967295"),
+    (["common/evaluate.py", "agent.pt", "--seed", "-1"], "--seed must be in 0..4294967295, not -1"),
+    (["common/evaluate.py", "agent.pt", "--seed", str(2**32 - 1), "--episodes", "2"], "--seed + --episodes - 1 must be at most"),
+])
+def test_a_seed_out_of_range_and_an_empty_list_are_refused_before_any_folder_is_made(tmp_path, argv, message, capsys):
+    import importlib
+
+    module = importlib.import_module(argv[0][: -len(".py")].replace("/", "."))
+    out = [] if argv[0] == "common/evaluate.py" else ["--runs-dir", str(tmp_path / "runs")]
+    code, err = run_in_process(module, [*argv[1:], *out], capsys)
+    assert code == 2 and err.startswith("error:") and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_the_largest_seed_runs(tmp_path):
+    result = run_script("ppo_baseline.py", "--seed", str(2**32 - 1), "--total-timesteps", "256", "--num-steps", "128",
+                        "--eval-interval", "128", "--eval-episodes", "1", "--runs-dir", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize("command, message", [
+    ("python ppo_baseline.py \"", "No closing quotation"),
+    ("python /elsewhere/script.py", "must start with a script of this repo"),
+    (f"python {ROOT}/../elsewhere.py", "must start with a script of this repo"),
+])
+def test_the_launcher_refuses_a_command_it_cannot_run_in_one_line(tmp_path, command, message, capsys):
+    code, err = run_in_process(launch, ["--command", command, "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code == 2 and err.startswith("error:") and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_the_launcher_calls_a_run_finished_only_when_it_wrote_its_summary(tmp_path):
+    result = run_script("-m", "experiments.launch", "--command", "python ppo_baseline.py --help", "--seeds", "1", "--runs-dir",
+                        str(tmp_path))
+    assert result.returncode == 1 and "ppo_baseline__seed1: failed" in result.stdout, result.stdout + result.stderr
+    assert "failed (exit 0, but it wrote no summary.json)" in result.stdout and "[launch] " in result.stdout
+    assert not (tmp_path / "ppo_baseline__seed1" / "command.txt").exists()  # not marked finished: a rerun runs it again
+
+
+# ------------------------------------------------------------------ README's blocks: a real command, a check that can fail
+
+
+def fake_readme(tmp_path, monkeypatch, text: str):
+    (tmp_path / "experiments" / "readme").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "results" / "x").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "experiments" / "readme" / "x.md").write_text("PRM ends at {{a}}.\n")
+    (tmp_path / "results" / "x" / "values.json").write_text('{"a": "234.2"}')
+    (tmp_path / "README.md").write_text(text)
+    monkeypatch.setattr(readme, "ROOT", str(tmp_path))
+    monkeypatch.setattr(readme, "README", str(tmp_path / "README.md"))
+    monkeypatch.setattr(readme, "TEMPLATES", str(tmp_path / "experiments" / "readme"))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("<!-- results:x -->\nPRM ends at 999.9.\n", "block x has no end marker"),
+    ("PRM ends at 999.9.\n<!-- /results:x -->\n", "marker <!-- /results:x --> is unbalanced"),
+    ("<!-- results:x -->\nPRM ends at 234.2.\n<!-- /results:x -->\n" * 2, "has the block(s) x twice"),
+    ("no block at all\n", "lacks the block(s) x"),
+    ("<!-- results:x -->\n<!-- results:y -->\n<!-- /results:y -->\n<!-- /results:x -->\n", "is unbalanced (block x is still open)"),
+])
+def test_readme_check_fails_on_a_missing_duplicated_or_unbalanced_marker(tmp_path, monkeypatch, capsys, text, message):
+    fake_readme(tmp_path, monkeypatch, text)
+    code, err = run_in_process(readme, ["--check"], capsys)
+    assert code == 2 and err.startswith("error:") and message in err, err
+    code, err = run_in_process(readme, [], capsys)  # nor is such a README rewritten
+    assert code == 2 and (tmp_path / "README.md").read_text() == text
+
+
+def test_readme_check_fails_on_an_edited_number_and_help_or_a_bad_flag_changes_nothing(tmp_path, monkeypatch, capsys):
+    text = "intro\n<!-- results:x -->\nPRM ends at 999.9.\n<!-- /results:x -->\n"
+    fake_readme(tmp_path, monkeypatch, text)
+    code, err = run_in_process(readme, ["--check"], capsys)
+    assert code == 1 and "block(s) x differ" in err
+    for argv, expected in ((["--help"], 0), (["--chek"], 2)):
+        code, _ = run_in_process(readme, argv, capsys)
+        assert code == expected and (tmp_path / "README.md").read_text() == text
+    assert run_in_process(readme, [], capsys)[0] == 0
+    assert "PRM ends at 234.2." in (tmp_path / "README.md").read_text()
+    assert run_in_process(readme, ["--check"], capsys)[0] == 0
