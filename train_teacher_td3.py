@@ -9,10 +9,21 @@ kept; they are tested on 100 disjoint-seed episodes and saved as a teacher file 
     python train_teacher_td3.py --save-path teachers/LunarLanderContinuous-v3.pt
     python train_teacher_td3.py --env-id Pendulum-v1 --save-path teachers/Pendulum-v1.pt
     python train_teacher_td3.py --evaluate teachers/LunarLanderContinuous-v3.pt
+    python train_teacher_td3.py --snapshot-steps 100000 200000 --save-path teachers/ladder/LunarLanderContinuous-v3.pt
     python train_teacher_td3.py --import-sb3 td3-Pendulum-v1.zip --env-id Pendulum-v1 --save-path teachers/sb3/Pendulum-v1.pt
 
 Actions: the actor's tanh gives [-1, 1]^act_dim, the space the critics see and the noise is added in; the env gets
 it scaled to its box.
+
+Speed: the actor acts in numpy while collecting, both Adams are fused over one flat tensor and a target update is one
+lerp_ a network; what is left is the 400x300 layers' fp32 matmuls (MKL, near this CPU's AVX2 peak). Stacking the two
+critics into one baddbmm, and sampling the replay buffer as one gather, were measured slower here. --precision bf16 runs
+the networks' matmuls in bfloat16 (torch.autocast; weights and Adam state stay fp32): faster only on a CPU with bf16
+units (AVX512-BF16, AMX); without them it is emulated, several times slower than fp32, and a warning says so. fp32 is
+unchanged: today's commands still reproduce the shipped teachers.
+
+--snapshot-steps saves the networks as they are at each listed step (not the best so far), tested like the final teacher,
+as {save_path stem}_step{N}.pt with its JSON, as train_teacher.py does: one run gives teachers of graded strength.
 
 --import-sb3 takes an SB3 TD3 (MlpPolicy) instead of training one (common/sb3_import.py: nothing is unpickled; SB3's
 actions are in the same [-1, 1] space), tests it the same way and records where it came from; its cost is unknown. An
@@ -21,12 +32,14 @@ existing --save-path, or its JSON, is refused unless --overwrite is given.
 
 import common  # noqa: F401  first: a Ctrl-C during the slow imports below ends in one line (see common/__init__.py)
 import copy
+import functools
 import importlib.util
 import json
 import os
 import random
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -41,6 +54,7 @@ from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, write_summary
 from common.networks import FlatAdam, NumpyMLP, flatten_parameters
 from common.sb3_import import import_td3
 from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher
+from train_teacher import snapshot_path
 
 VALIDATION_SEED_OFFSET = 2_000_000  # as train_teacher.py: disjoint from training's and the test's
 
@@ -64,7 +78,7 @@ class Args:
     import_sb3: str | None = None
     """an SB3 TD3 (a .zip of an MlpPolicy) to import as the teacher, not train one: it must fit --env-id; tested, saved to --save-path"""
     overwrite: bool = False
-    """replace an existing --save-path (and its JSON); without it one is refused before any training"""
+    """replace an existing --save-path (and its JSON, and its snapshots'); without it one is refused before any training"""
     progress_interval: float = 10.0
     """seconds between two progress lines on stdout"""
     track: bool = False
@@ -105,6 +119,8 @@ class Args:
     """critic updates per actor update (and target update)"""
     hidden_sizes: tuple[int, ...] = (400, 300)
     """hidden layer widths of the actor and of each critic"""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """the networks' matmuls in fp32, or in bf16 (torch.autocast; weights and Adam state stay fp32; fast only with bf16 units)"""
 
     # Choosing and testing the teacher
     eval_interval: int = 10_000
@@ -113,6 +129,8 @@ class Args:
     """episodes per validation"""
     test_episodes: int = 100
     """episodes of the final test (seeds disjoint from training and validation)"""
+    snapshot_steps: tuple[int, ...] = ()
+    """env steps at which the networks are saved and tested as a teacher of their own, beside --save-path"""
 
 
 # rl-zoo's tuned TD3 hyperparameters (rl-baselines3-zoo, hyperparams/td3.yml) as these flags' defaults for that env; rl-zoo
@@ -155,6 +173,9 @@ def check_args(args: Args):
                                 "eval_interval", "eval_episodes", "test_episodes", "threads", "learning_rate"),
                 non_negative=("learning_starts", "progress_interval", "exploration_noise", "policy_noise", "noise_clip"),
                 unit_interval=("gamma", "tau"))
+    steps = args.snapshot_steps
+    if not all(0 < step <= args.total_timesteps for step in steps) or len(set(steps)) != len(steps):
+        raise UserError(f"--snapshot-steps must be distinct steps in 1..{args.total_timesteps} (--total-timesteps), not {steps}")
     if not args.hidden_sizes or not all(isinstance(h, int) and h > 0 for h in args.hidden_sizes):
         raise UserError(f"--hidden-sizes must be positive whole numbers, not {args.hidden_sizes}")
     if args.import_sb3 and args.evaluate:
@@ -172,7 +193,8 @@ def scaler(low, high):
 def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, spent: dict, cost_known: bool = True,
                   **evaluation_notes) -> dict:
     """Test the greedy actor on --test-episodes disjoint-seed episodes, then save the teacher with its meta (and a JSON).
-    cost_known False (an imported teacher): its env steps in all are unknown, env_steps None."""
+    spent: the env steps taken before this test (train_env_steps, validation_env_steps, snapshot_test_env_steps); the
+    cost is those plus this test's. cost_known False (an imported teacher): its env steps in all are unknown, env_steps None."""
     to_env = scaler(about["action_low"], about["action_high"])
     returns, lengths = evaluate_policy(lambda obs: to_env(teacher.actor(obs)[0].detach().numpy()), args.env_id, args.test_episodes,
                                        EVAL_SEED_OFFSET)
@@ -218,7 +240,9 @@ def main(args: Args):
     if args.import_sb3:
         return import_teacher(args)
     if args.save_path:  # the default, a new run folder, holds nothing yet
-        check_overwrite([args.save_path], args.overwrite)
+        check_overwrite([args.save_path, *(snapshot_path(args.save_path, step) for step in args.snapshot_steps)], args.overwrite)
+    if args.precision == "bf16" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        cli.warn("this CPU has no bf16 matmul units (AVX512-BF16 or AMX): --precision bf16 is emulated, several times slower than fp32")
     made_by = provenance()
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -242,6 +266,8 @@ def main(args: Args):
     actor, critic = teacher.actor, teacher.critic
     actor_optimizer = FlatAdam(actor, lr=args.learning_rate)
     critic_optimizer = FlatAdam(critic, lr=args.learning_rate)  # one Adam over both critics, as SB3's TD3
+    # the networks' forward passes in bf16 or fp32; gradients flow back to the fp32 weights either way
+    networks_precision = functools.partial(torch.autocast, "cpu", dtype=torch.bfloat16, enabled=args.precision == "bf16")
     actor_target, critic_target = copy.deepcopy(actor).requires_grad_(False), copy.deepcopy(critic).requires_grad_(False)
     # the targets as flat tensors too: a soft update of a whole network is then one lerp_
     actor_target_flat, critic_target_flat = flatten_parameters(actor_target, False), flatten_parameters(critic_target, False)
@@ -250,6 +276,7 @@ def main(args: Args):
     rng = np.random.default_rng(args.seed)
     best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(teacher.state_dict()), "global_step": 0}
     validation_steps = 0
+    snapshot_test_steps, snapshots = 0, {}  # env steps of the snapshots' tests, and {step: path}
     about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=list(args.hidden_sizes), seed=args.seed,
                  gamma=args.gamma, teacher_kind="td3", action_low=envs.single_action_space.low.tolist(),
                  action_high=envs.single_action_space.high.tolist(), **made_by)
@@ -276,21 +303,23 @@ def main(args: Args):
             if global_step > args.learning_starts and global_step % args.train_frequency == 0:
                 for _ in range(args.gradient_steps):
                     b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
-                    with torch.no_grad():
+                    with torch.no_grad(), networks_precision():
                         # target policy smoothing: the target actor's action plus clipped noise, kept in the box
                         noise = (torch.randn_like(b_actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
                         next_actions = (actor_target(b_next_obs) + noise).clamp(-1.0, 1.0)
                         next_q = torch.minimum(*critic_target(b_next_obs, next_actions))  # twin critics: the smaller target
-                        target = b_rewards + args.gamma * (1.0 - b_terminated) * next_q
-                    q1, q2 = critic(b_obs, b_actions)
-                    critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+                        target = b_rewards + args.gamma * (1.0 - b_terminated) * next_q.float()
+                    with networks_precision():
+                        q1, q2 = critic(b_obs, b_actions)
+                        critic_loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
                     critic_optimizer.zero_grad()
                     critic_loss.backward()
                     critic_optimizer.step()
                     critic_updates += 1
                     if critic_updates % args.policy_frequency == 0:  # delayed actor and target updates
                         critic.requires_grad_(False)  # the actor's loss needs no gradient for the critics' weights
-                        actor_loss = -critic.q1(torch.cat([b_obs, actor(b_obs)], -1)).mean()
+                        with networks_precision():
+                            actor_loss = -critic.q1(torch.cat([b_obs, actor(b_obs)], -1)).float().mean()
                         actor_optimizer.zero_grad()
                         actor_loss.backward()
                         actor_optimizer.step()
@@ -316,6 +345,18 @@ def main(args: Args):
                 if returns.mean() > best["mean_return"]:
                     best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(teacher.state_dict()),
                             "global_step": global_step}
+            if global_step in args.snapshot_steps:  # the networks as they are now, after this step's validation
+                for name, flat in (("actor", actor_optimizer.flat), ("critic", critic_optimizer.flat)):
+                    check_finite(f"weight ({name})", flat, global_step)
+                snapshots[global_step] = snapshot_path(save_path, global_step)
+                meta = test_and_save(snapshots[global_step], teacher, args, about,
+                                     dict(train_env_steps=global_step, validation_env_steps=validation_steps,
+                                          snapshot_test_env_steps=snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
+                snapshot_test_steps += meta["cost"]["test_env_steps"]
+                writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
+                print(f"snapshot at step {global_step} saved to {snapshots[global_step]}: test mean raw return "
+                      f"{meta['evaluation']['mean_return']:.1f}, solved rate {meta['evaluation']['solved_rate']}, "
+                      f"cost {meta['cost']['env_steps']:,} env steps", flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
                 print(f"step {global_step:>8}/{args.total_timesteps} | SPS {int(global_step / (time.time() - start_time)):>5} "
@@ -330,10 +371,11 @@ def main(args: Args):
     train_seconds = time.time() - start_time
     teacher.load_state_dict(best["state_dict"])
     about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))
-    meta = test_and_save(save_path, teacher, args, about, dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps),
-                         chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
+    spent = dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps, snapshot_test_env_steps=snapshot_test_steps)
+    meta = test_and_save(save_path, teacher, args, about, spent, chosen_at_step=best["global_step"],
+                         validation_mean_return=best["mean_return"])
     evaluation, cost = meta["evaluation"], meta["cost"]
-    write_summary(run_dir, dict(args=vars(args), teacher=save_path, **meta))
+    write_summary(run_dir, dict(args=vars(args), teacher=save_path, snapshots=snapshots, **meta))
     print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
           f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
           f"cost {cost['env_steps']:,} env steps in all")

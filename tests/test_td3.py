@@ -88,3 +88,72 @@ def test_the_in_place_relus_give_the_same_losses_and_gradients_as_plain_ones():
     for a, b in zip(in_place.parameters(), plain.parameters()):
         assert torch.equal(a.grad, b.grad)
     torch.testing.assert_close(in_place(obs), plain(obs), rtol=0, atol=0)
+
+
+def tiny_run_argv(tmp_path, name: str, total: int, *extra) -> list:
+    """A Pendulum TD3 of a few hundred steps on tiny networks, its teacher at tmp_path/name/teacher.pt."""
+    return ["--env-id", "Pendulum-v1", "--total-timesteps", str(total), "--learning-starts", "100", "--eval-interval", "150",
+            "--eval-episodes", "1", "--test-episodes", "2", "--hidden-sizes", "16", "16", "--batch-size", "32",
+            "--runs-dir", str(tmp_path / "runs"), "--run-name", name, "--save-path", str(tmp_path / name / "teacher.pt"),
+            "--progress-interval", "1e9", *extra]
+
+
+def test_a_td3_snapshot_is_the_networks_at_its_step_with_the_cost_spent_up_to_it(tmp_path):
+    train_teacher_td3.main(train_teacher_td3.parse_with_preset(tiny_run_argv(tmp_path, "full", 300, "--snapshot-steps", "150", "300")))
+    train_teacher_td3.main(train_teacher_td3.parse_with_preset(tiny_run_argv(tmp_path, "short", 150)))  # its teacher: the step-150 networks
+    snapshot, snapshot_meta = load_critic_teacher(str(tmp_path / "full" / "teacher_step150.pt"))
+    stopped, stopped_meta = load_critic_teacher(str(tmp_path / "short" / "teacher.pt"))
+    assert all(torch.equal(a, b) for a, b in zip(snapshot.state_dict().values(), stopped.state_dict().values()))
+    assert snapshot_meta["cost"] == stopped_meta["cost"] and snapshot_meta["total_timesteps"] == 150
+    assert snapshot_meta["evaluation"]["snapshot"] and snapshot_meta["evaluation"]["chosen_at_step"] == 150
+    with open(tmp_path / "full" / "teacher_step150.json") as f:
+        assert json.load(f)["evaluation"] == snapshot_meta["evaluation"]
+    last = load_critic_teacher(str(tmp_path / "full" / "teacher_step300.pt"))[1]["cost"]
+    assert last["snapshot_test_env_steps"] == snapshot_meta["cost"]["test_env_steps"] == 2 * 200  # two Pendulum episodes
+    with open(tmp_path / "full" / "teacher.json") as f:
+        assert json.load(f)["cost"]["snapshot_test_env_steps"] == 2 * 2 * 200
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_precision_sets_the_networks_matmuls_and_a_bf16_run_writes_a_loadable_teacher(tmp_path, monkeypatch, precision):
+    import types
+
+    losses = []  # (the dtype the networks computed in, the loss)
+
+    def recording_mse_loss(q, target):
+        loss = torch.nn.functional.mse_loss(q, target)
+        losses.append((torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else torch.float32, loss.item()))
+        return loss
+
+    monkeypatch.setattr(train_teacher_td3, "F", types.SimpleNamespace(mse_loss=recording_mse_loss))
+    path = train_teacher_td3.main(train_teacher_td3.parse_with_preset(tiny_run_argv(tmp_path, precision, 200, "--precision", precision)))
+    assert len(losses) == 2 * 100  # both critics' losses at each of the 100 critic updates
+    assert {dtype for dtype, _ in losses} == {torch.bfloat16 if precision == "bf16" else torch.float32}
+    assert all(torch.isfinite(torch.tensor(loss)) for _, loss in losses)
+    teacher, meta = load_critic_teacher(path)
+    assert all(p.dtype == torch.float32 and p.isfinite().all() for p in teacher.parameters())  # fp32 master weights
+    assert meta["evaluation"]["episodes"] == 2
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--precision", "fp16"], "fp16"),
+    (["--total-timesteps", "800", "--snapshot-steps", "0"], "--snapshot-steps must be distinct steps in 1..800"),
+    (["--total-timesteps", "800", "--snapshot-steps", "900"], "--snapshot-steps must be distinct steps in 1..800"),
+    (["--total-timesteps", "800", "--snapshot-steps", "400", "400"], "--snapshot-steps must be distinct steps in 1..800")])
+def test_bad_precision_and_snapshot_steps_are_refused_in_one_line(argv, message, capsys):
+    from tests.helpers import run_in_process
+
+    code, err = run_in_process(train_teacher_td3, argv, capsys)
+    assert code == 2 and err.startswith("error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_an_existing_snapshot_is_kept_unless_overwrite_is_given(tmp_path, capsys):
+    from tests.helpers import run_in_process
+
+    (tmp_path / "ladder").mkdir()
+    (tmp_path / "ladder" / "teacher_step400.json").write_text("{}")
+    argv = ["--save-path", str(tmp_path / "ladder" / "teacher.pt"), "--total-timesteps", "800", "--snapshot-steps", "400"]
+    code, err = run_in_process(train_teacher_td3, argv, capsys)
+    assert code == 2 and err == f"error: {tmp_path / 'ladder' / 'teacher_step400.json'} exists: give --overwrite to replace it " \
+                                "(nothing was written)\n"
+    assert (tmp_path / "ladder" / "teacher_step400.json").read_text() == "{}"
