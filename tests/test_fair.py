@@ -104,7 +104,7 @@ def test_a_saved_continuous_agent_is_evaluated_on_its_mean_action_with_its_obser
     payload = torch.load(f"{run_dir}/agent.pt", weights_only=True)
     assert len(payload["meta"]["obs_mean"]) == len(payload["meta"]["obs_var"]) == 8 and payload["meta"]["obs_clip"] == 10.0
     result = run_script("-m", "common.evaluate", f"{run_dir}/agent.pt", "--episodes", "2")
-    assert result.returncode == 0 and "'actions': 'the mean'" in result.stdout, result.stderr
+    assert result.returncode == 0 and ", the mean action: mean raw return" in result.stdout, result.stderr
 
 
 def test_jsrls_combined_policy_is_the_guide_for_h_steps_then_the_student():
