@@ -156,6 +156,10 @@ def test_an_existing_tune_out_is_refused_unless_it_is_this_studys_own(tmp_path, 
                                       "--runs-dir", str(tmp_path / "runs")], capsys)
     assert code == 2 and "prm.json exists: give --overwrite to replace it (nothing was written)" in err, err
     assert os.path.getmtime(committed_study) == before and not (tmp_path / "runs").exists()
+
+
+def test_a_tune_out_of_the_same_study_in_the_same_storage_is_rewritten(tmp_path):
+    pytest.importorskip("optuna")
     storage = tmp_path / "s.db"
     storage.write_bytes(b"")  # an empty file is an empty sqlite database
     out = tmp_path / "summary.json"

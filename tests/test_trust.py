@@ -89,7 +89,8 @@ def test_the_last_line_is_the_student_alone_as_readme_ranks_it_beside_the_traini
     # one name, one quantity: summary.json's eval_final_return is runs.csv's (the mean of the last 3 evaluations' episodes)
     alone = student_alone_metrics(folder, summary["global_step"], 200.0)
     for suffix, printed in (("", match[1]), ("_sampled", match[2])):
-        assert summary[f"eval_final_return{suffix}"] == pytest.approx(alone[f"eval_final_return{suffix}"], abs=1e-9)
+        # eval.csv keeps each return to 4 decimals
+        assert summary[f"eval_final_return{suffix}"] == pytest.approx(alone[f"eval_final_return{suffix}"], abs=1e-4)
         assert float(printed) == pytest.approx(summary[f"eval_final_return{suffix}"], abs=0.051)
     assert "final_eval_return" not in summary and summary["eval_last_return"] != summary["eval_final_return"]
 
