@@ -304,3 +304,14 @@ def test_readme_check_fails_on_an_edited_number_and_help_or_a_bad_flag_changes_n
     assert run_in_process(readme, [], capsys)[0] == 0
     assert "PRM ends at 234.2." in (tmp_path / "README.md").read_text()
     assert run_in_process(readme, ["--check"], capsys)[0] == 0
+
+
+def test_the_instruments_cost_is_what_the_committed_runs_give(tmp_path, capsys):
+    from experiments import cost
+
+    code, out, err = run_in_process(cost, ["--out", str(tmp_path / "cost.json")], capsys, with_stdout=True)
+    assert code == 0, err
+    made = json.loads((tmp_path / "cost.json").read_text())
+    committed = json.load(open(os.path.join(ROOT, "results", "cost.json")))
+    assert {k: v for k, v in made.items() if k != "command"} == {k: v for k, v in committed.items() if k != "command"}
+    assert made["process_minutes"] < made["summed_over_reports"]  # a cell two suites share is counted once

@@ -72,6 +72,8 @@ def shrunk(command: str, scratch: str):
         extra = [scratch]
     elif script == "-m experiments.launch":  # named in prose: its help
         extra = ["--help"]
+    elif script == "-m experiments.cost":
+        extra = ["--out", os.path.join(scratch, "cost.json")]
     elif script == "-m experiments.residual":
         extra = ["--episodes", "1", "--out", os.path.join(scratch, "residual.json")]
     elif script == "-m common.evaluate":

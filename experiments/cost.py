@@ -1,0 +1,56 @@
+"""What the whole instrument costs: the process-minutes of every suite's runs, each run counted once (a cell two suites share
+ran once), from the committed runs.csv files; written to results/cost.json, which README's cost line is generated from.
+
+    python -m experiments.cost
+"""
+
+import csv
+import glob
+import os
+import sys
+from dataclasses import dataclass
+
+from common.cli import parse_args, run_command
+from common.outputs import claim, command_line, regenerates, write_json
+from experiments.suites import ROOT, SUITE_OUT
+
+TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for today's suites
+
+
+@dataclass
+class Args:
+    out: str = "results/cost.json"
+    """where the sums go (JSON), with the command that made them (an existing file only if this same command made it)"""
+    overwrite: bool = False
+    """replace an existing --out that another command made"""
+
+
+def pack_seconds(path: str) -> dict:
+    """{(task, cell, seeds in its process, seconds): seconds} of a runs.csv: a pack's runs share one process, counted once."""
+    with open(path, newline="") as f:
+        return {(r["task"], r["cell"], r["seeds_in_process"], r["seconds"]): float(r["seconds"]) for r in csv.DictReader(f)}
+
+
+def main(args: Args) -> dict:
+    suites, every = {}, {}
+    for suite, folder in SUITE_OUT.items():
+        for path in glob.glob(os.path.join(ROOT, folder, "runs.csv")):
+            packs = pack_seconds(path)
+            suites[suite] = round(sum(packs.values()) / 60, 1)
+            every.update(packs)
+    value = dict(command=args.command, suites=suites, process_minutes=round(sum(every.values()) / 60, 1),
+                 summed_over_reports=round(sum(suites.values()), 1), target_process_minutes=TARGET_PROCESS_MINUTES)
+    write_json(args.out, value, args.replace, indent=1)
+    print(f"{value['process_minutes']} process-minutes, each run counted once ({value['summed_over_reports']} summed over the reports)")
+    return value
+
+
+def check_args(args: Args):
+    args.out = args.out if os.path.isabs(args.out) else os.path.join(ROOT, args.out)
+    args.command = command_line("python -m experiments.cost", sys.argv[1:])
+    args.replace = args.overwrite or regenerates(args.out, args.command)
+    claim([args.out], args.replace)
+
+
+if __name__ == "__main__":
+    run_command(main, parse_args(Args), check_args)
