@@ -493,7 +493,7 @@ def main(args: Args):
         run.finish(dict(global_step=run.stopped_at, episodes=len(run.episode_log.returns),
                         final_100_mean_return=float(np.mean(run.own_returns[-100:] or [np.nan])), sps=sps,
                         seconds=seconds, seeds_in_process=len(runs), curriculum_env_steps=run.curriculum_env_steps, **made_by))
-    print(result_line(runs))
+    print(result_line(runs, [run.own_returns for run in runs]))
     return [run.run_dir for run in runs]
 
 

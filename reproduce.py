@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from common.checkpoint import provenance
+from common import cli
 from common.cli import RunError, UserError, check_flags, parse_args, run_command
 from common.outputs import writable_dir
 from experiments import continuous, readme, sections, studies
@@ -132,22 +133,27 @@ def check_args(args: Args):
 
 
 def resolve_out_dir(args: Args):
-    """A grid that is not its suite's own (other methods, seeds, steps, ...) reports into a scratch folder by default, never
-    over the suite's committed report; said in one line."""
+    """A grid that is not its suite's own (other methods, seeds, steps, ...) reports into a scratch folder beside its runs by
+    default, never over the suite's committed report (main says so in one line); a scratch folder under results/ or teachers/
+    is not scratch."""
     if args.out_dir is not None:
         return
     own = grid_of(resolve_suite(Args(suite=args.suite)))
-    differ = [name for name, value in grid_of(resolve_suite(copy.copy(args))).items() if value != own[name]]
-    if differ:
-        args.out_dir, args.scratch_out = os.path.join(args.runs_dir or "runs/reproduce", "reports", args.suite), True
-        print(f"this grid is not the {args.suite} suite's own ({', '.join('--' + d.replace('_', '-') for d in differ)} differ): its "
-              f"report goes to {args.out_dir}, not {SUITE_OUT[args.suite]}")
+    this = resolve_suite(copy.copy(args))
+    args.differ = [name for name, value in grid_of(this).items() if value != own[name]]
+    if args.differ:
+        args.out_dir = os.path.join(this.runs_dir, "reports", args.suite)
+        kept = [os.path.join(ROOT, "results"), os.path.join(ROOT, "teachers")]
+        args.scratch_out = not any(os.path.commonpath([os.path.abspath(args.out_dir), k]) == k for k in kept)
 
 
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
     resolve_out_dir(args)
     resolve_suite(args)
+    if getattr(args, "differ", None):
+        print(f"this grid is not the {args.suite} suite's own ({', '.join(cli.flag(d) for d in args.differ)} differ): its report "
+              f"goes to {args.out_dir}, not {SUITE_OUT[args.suite]}")
     writable_dir(args.out_dir, "--out-dir")  # before the grid, not after it
     may_replace(args)  # another grid's report in --out-dir is refused now, not after the grid has run
     # the grid owns its runs folder; a report only reads finished runs (summary.json is written last), so it needs no lock

@@ -46,7 +46,7 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, teacher_progress_line, write_summary
+from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, probe_wandb, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP, flatten_parameters
 from common.sb3_import import import_td3
 from common.outputs import write_json
@@ -250,6 +250,8 @@ def main(args: Args):
 
     from torch.utils.tensorboard import SummaryWriter
 
+    if args.track:
+        probe_wandb()  # before the run folder is made: a refused --track leaves nothing behind
     run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
     save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
     writer = SummaryWriter(run_dir)

@@ -94,9 +94,6 @@ def check_args(args: Args):
         with open(path, "rb") as f:
             if f.read(16) != b"SQLite format 3\x00":
                 raise UserError(f"--storage {path} is not a sqlite database (nothing was written)")
-    if args.out is not None:
-        args.replace_out = args.overwrite or own_summary(args) is not None
-        claim([args.out], args.replace_out)
     try:
         args.extra = shlex.split(args.script_flags)
     except ValueError as e:
@@ -115,18 +112,31 @@ def check_args(args: Args):
         from experiments.ray_backend import probe
 
         probe(args.ray)
+    if args.out is not None:
+        claim([path, args.out], replace=True)  # only that they are two files: the summary never replaces the study's storage
+        args.replace_out = args.overwrite or own_summary(args)
+        claim([args.out], args.replace_out)
 
 
-def own_summary(args: Args) -> dict | None:
-    """The summary at --out if it is this study's own, from this storage, which still exists (a rerun resumes the study and
-    rewrites it); None otherwise: a new study must not replace another's summary (the committed ones among them)."""
+def own_summary(args: Args) -> bool:
+    """Whether the summary at --out is this study's own: the same study in the same storage, which still holds every trial
+    the summary lists, with the same values (a rerun resumes the study and rewrites it). A new study, or another under the
+    same name and storage path, must not replace a summary (the committed ones among them)."""
     try:
         with open(args.out) as f:
             summary = json.load(f)
     except (OSError, ValueError):
-        return None
-    same = isinstance(summary, dict) and summary.get("study") == study_name(args) and summary.get("storage") == args.storage
-    return summary if same and os.path.isfile(args.storage[len(SQLITE):]) else None
+        return False
+    if not (isinstance(summary, dict) and summary.get("study") == study_name(args) and summary.get("storage") == args.storage
+            and os.path.isfile(args.storage[len(SQLITE):])):
+        return False
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        held = optuna.load_study(study_name=study_name(args), storage=args.storage).trials
+    except KeyError:  # no study of that name in the storage
+        return False
+    listed = summary.get("trials", [])
+    return len(held) >= len(listed) and all(t.number == s.get("number") and t.value == s.get("value") for t, s in zip(held, listed))
 
 
 def distributions(method: str) -> dict:
@@ -197,7 +207,7 @@ def open_study(args: Args, plan: dict):
         raise UserError(f"study {study.study_name} in {args.storage} was made with {differ}; give another --study-name")
     study.set_user_attr("plan", plan)
     mark_stopped(study, [t.number for t in study.trials if t.state == TrialState.RUNNING])
-    study.sampler = optuna.samplers.TPESampler(seed=args.sampler_seed + len(study.trials))
+    study.sampler = optuna.samplers.TPESampler(seed=(args.sampler_seed + len(study.trials)) % 2**32)  # numpy's seed range
     return study
 
 
@@ -359,10 +369,6 @@ def summarize(args: Args, plan: dict) -> dict:
     summary = dict(study=study.study_name, storage=args.storage, plan=plan, trials=trials,
                    best=best and dict(number=best.number, value=best.value, params=best.params, command=command))
     if args.out:
-        before = None if args.overwrite else own_summary(args)
-        if before is not None and len(trials) < len(before.get("trials", [])):
-            raise UserError(f"{args.out} lists more trials than study {study.study_name} holds: not this study's summary (give "
-                            "--overwrite, or another --out)")
         write_json(args.out, summary, args.replace_out, indent=1)
     counts = {state: sum(t["state"] == state for t in trials) for state in ("COMPLETE", "PRUNED", "FAIL", "STOPPED")}
     print(f"study {study.study_name}: {len(trials)} trials ({', '.join(f'{n} {s.lower()}' for s, n in counts.items() if n)})")
@@ -375,7 +381,7 @@ def summarize(args: Args, plan: dict) -> dict:
 
 
 def main(args: Args) -> dict:
-    from common.metrics import writable_dir
+    from common.outputs import writable_dir
 
     plan = dict(method=args.method, env_id=args.env_id, steps=args.total_timesteps, seeds=list(args.seeds), extra=args.extra)
     path = args.storage[len(SQLITE):]

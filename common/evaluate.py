@@ -18,6 +18,7 @@ import tyro
 from common.checkpoint import check_network_meta, load_checkpoint, load_weights, save_checkpoint
 from common.cli import SEED_MAX, UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.networks import mlp
+from common.metrics import EVAL_WINDOW
 from common.outputs import create
 
 # Far from the seeds training uses (42 ... 1000), so evaluation episodes are not training episodes.
@@ -25,7 +26,6 @@ EVAL_SEED_OFFSET = 1_000_000
 # The periodic evaluation during training: new start states each evaluation (3,000,000 + k), disjoint from training and tests.
 PERIODIC_EVAL_SEED_OFFSET = 3_000_000
 EVAL_FILE = "eval.csv"
-EVAL_WINDOW = 3  # evaluations the student alone's final return averages: 3 x its episodes distinct start states a mode
 
 
 def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int = EVAL_SEED_OFFSET):
@@ -254,7 +254,8 @@ def main(args: Args):
     deterministic = "the mean action" if meta.get("action_space") == "continuous" else "greedy"
     result = {**summarize_returns(returns, meta["env_id"]), "actions": "sampled" if args.sample else deterministic}
     if args.json:
-        print(json.dumps({"agent": args.agent, "env_id": meta["env_id"], **result}))
+        finite = {k: None if v != v else v for k, v in result.items()}  # one episode's std, NaN, as null: JSON has no NaN
+        print(json.dumps({"agent": args.agent, "env_id": meta["env_id"], **finite}))
     else:
         solved = "" if result["solved_rate"] is None else f", solved {result['solved_rate']:.0%} (return >= {result['reward_threshold']:g})"
         spread = "" if result["episodes"] < 2 else f" ± {result['std_return']:.1f} (sample std)"

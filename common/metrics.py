@@ -9,6 +9,7 @@ import csv
 import glob
 import json
 import os
+import time
 
 import numpy as np
 
@@ -19,6 +20,7 @@ EPISODE_FILE = "episodes.csv"
 UPDATE_FILE = "updates.csv"
 SUMMARY_FILE = "summary.json"
 EPISODE_COLUMNS = ["episode", "global_step", "return", "length"]
+EVAL_WINDOW = 3  # evaluations the student alone's final return averages: 3 x its episodes distinct start states a mode
 TRACK_CONNECT_SECONDS = 20  # wandb.init's wait for a server that took the connection, within the 30 s a stop may take
 
 
@@ -133,8 +135,6 @@ class UpdateLog:
 def teacher_progress_line(global_step: int, total: int, start_time: float, episode_log: EpisodeLog, best: dict) -> str:
     """A teacher script's progress: steps, SPS, episodes, the mean raw return of the last 100 and the best validation so far
     ("none yet" before the first of each, not nan and -inf)."""
-    import time
-
     recent = f"{episode_log.recent_mean():8.1f}" if episode_log.returns else " none yet"
     validation = f"{best['mean_return']:7.1f} at {best['global_step']}" if np.isfinite(best["mean_return"]) else "none yet"
     return (f"step {global_step:>8}/{total} | SPS {int(global_step / max(time.time() - start_time, 1e-9)):>5} | episodes "
@@ -181,4 +181,4 @@ def read_episodes(run_dir: str) -> dict:
 def write_summary(run_dir: str, summary: dict):
     """summary.json marks a run as finished; written last, whole or not at all (a full disk leaves none), by the run's own
     process, once."""
-    write_file(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary, indent=2))
+    write_file(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary, indent=2), hint="a run folder holds one run")

@@ -19,8 +19,8 @@ import torch
 import torch.nn as nn
 
 from common.cli import UserError, check_finite
-from common.evaluate import EVAL_WINDOW, StudentEvaluator
-from common.metrics import EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, write_summary
+from common.evaluate import StudentEvaluator
+from common.metrics import EVAL_WINDOW, EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, probe_wandb, write_summary
 
 # The stacked parameters are strided views of one (seeds, parameters) tensor, and so are their gradients: autograd warns
 # that such a layout may be slower; it is what lets one clipping and one Adam call cover every seed.
@@ -95,6 +95,8 @@ def start_runs(args, seeds, envs: list, extra_columns=()) -> list:
     """A SeedRun per seed, with its envs; every run folder is made (and checked writable) before any run starts."""
     import time
 
+    if getattr(args, "track", False):
+        probe_wandb()  # before any run folder is made: a refused --track leaves nothing behind
     stamp = int(time.time())
     names = [None if args.run_name is None else args.run_name.replace("{seed}", str(seed)) for seed in seeds]
     dirs = [new_run_dir(args.runs_dir, name, f"{args.env_id}__{args.exp_name}__{seed}__{stamp}") for seed, name in zip(seeds, names)]
@@ -116,12 +118,13 @@ def progress_line(runs: list, global_step: int, total: int, start_time: float, r
             f"| mean raw return (last 100) {np.nanmean(means) if np.isfinite(means).any() else np.nan:8.1f}")
 
 
-def result_line(runs: list) -> str:
+def result_line(runs: list, recent=None) -> str:
     """A script's last line: what README ranks, the student alone's final return (deterministic, the mean of its last
-    EVAL_WINDOW evaluations; sampled beside it), and the training return (its last 100 training episodes' raw return); a pack's
-    the mean over its seeds."""
+    EVAL_WINDOW evaluations; sampled beside it), and the training return (the mean raw return of its last 100 training
+    episodes; recent: each seed's returns to average, as progress_line's); a pack's the mean over its seeds."""
     summaries = [run.evaluator.summary() for run in runs]
-    training = np.nanmean([run.episode_log.recent_mean() for run in runs]) if any(run.episode_log.returns for run in runs) else np.nan
+    recent = recent or [run.episode_log.returns for run in runs]
+    training = np.nanmean([np.mean(r[-100:]) for r in recent if len(r)]) if any(len(r) for r in recent) else np.nan
     over = f", the mean over {len(runs)} seeds" if len(runs) > 1 else ""
     if summaries[0]["eval_final_return"] is None:
         alone = "student alone not evaluated (--eval-interval 0)"

@@ -35,18 +35,20 @@ def connect(address: str):
 
     import ray
 
-    probe(address)
-
     def give_up():  # ray.init cannot be interrupted: end the process, as a stop would, in one line
         os.write(2, f"error: the Ray cluster at {address} did not answer within {CONNECT_SECONDS} s (nothing was run)\n".encode())
         os._exit(1)
 
     watchdog = threading.Timer(CONNECT_SECONDS, give_up)
     watchdog.daemon = True
-    watchdog.start()
+    watchdog.start()  # the probe and ray.init together within CONNECT_SECONDS
     try:
+        probe(address)
         excludes = ["runs/", "results/", ".git/", ".venv/", "*.png"]
         ray.init(address=address, runtime_env={"working_dir": ROOT, "excludes": excludes}, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as e:  # what ray.init raises for a cluster it cannot use
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+        raise UserError(f"cannot use the Ray cluster at {address}: {first}") from None
     finally:
         watchdog.cancel()
 

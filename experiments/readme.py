@@ -83,6 +83,8 @@ def blocks(text: str) -> list:
         raise UserError(f"README lacks the block(s) {', '.join(missing)} (experiments/readme/ has their templates)")
     if unknown:
         raise UserError(f"README has block(s) with no template in experiments/readme/: {', '.join(unknown)}")
+    if [m.group(2) for m in BLOCK.finditer(text)] != names:  # a marker not alone on its line
+        raise UserError("README's block markers must each stand alone on a line: <!-- results:NAME --> and <!-- /results:NAME -->")
     return names
 
 
@@ -90,6 +92,7 @@ def update(args=None):
     """Rewrite README's blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     with open(README) as f:
         text = f.read()
+    blocks(text)
 
     def one(match):
         name = match.group(2)

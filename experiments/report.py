@@ -2,6 +2,7 @@
 data, and the suite's block of README (generated, between its markers)."""
 
 import datetime
+import glob
 import json
 import os
 import re
@@ -16,7 +17,7 @@ from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
-from experiments.suites import ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, task_threshold
+from experiments.suites import ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, suite_home, task_threshold
 from experiments.tables import fmt_comparison, fmt_p
 
 
@@ -170,6 +171,9 @@ def grid_of(args) -> dict:
     return {name: list(value) if isinstance(value := getattr(args, name, None), tuple) else value for name in GRID_FLAGS}
 
 
+REPORT_FILES = ("report.md", "runs.csv", "values.json", store.ARCHIVE)  # and its figures, *.png
+
+
 def recorded_values(out_dir: str) -> dict:
     """The values.json of the report in out_dir ({} if it has none)."""
     path = os.path.join(out_dir, "values.json")
@@ -183,7 +187,8 @@ def may_replace(args, runs_missing: int | None = None) -> bool:
     """Whether this report may write over the files in --out-dir (common.outputs): where none is there, with --overwrite, in the
     scratch folder of a grid that is not its suite's own, or as the same grid's report from all its runs. Otherwise a UserError
     saying why; runs_missing None (before the grid has run) checks the grid alone."""
-    if args.overwrite or getattr(args, "scratch_out", False) or not os.path.exists(os.path.join(args.out_dir, "report.md")):
+    held = [name for name in REPORT_FILES if os.path.exists(os.path.join(args.out_dir, name))]
+    if args.overwrite or getattr(args, "scratch_out", False) or not (held or glob.glob(os.path.join(args.out_dir, "*.png"))):
         return True
     recorded = recorded_values(args.out_dir).get("grid")
     if recorded != grid_of(args):
@@ -202,7 +207,8 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
     cells = plan_cells(args)
     runs = [cell.run(seed) for cell in cells for seed in cell_seeds(cell, args.seeds)]
     archive = os.path.join(args.out_dir, store.ARCHIVE)
-    folder = source_folder(runs, args, archive)
+    # runs missing from the runs folder are read from this report's archive, or else from its suite's committed one
+    folder = source_folder(runs, args, archive if os.path.exists(archive) else os.path.join(suite_home(args.suite), store.ARCHIVE))
     teachers = {c.teacher_file: teacher_info(c.teacher_file) for c in cells if c.teacher_file}
     rows = collect_rows(runs, folder, args, {path: t["cost"] for path, t in teachers.items()})
     replace = may_replace(args, len(runs) - len(rows))

@@ -8,7 +8,7 @@ import os
 from dataclasses import dataclass, field
 
 from common.cli import UserError
-from common.evaluate import EVAL_WINDOW  # noqa: F401  the student-alone final return's evaluations, read by the reports
+from common.metrics import EVAL_WINDOW  # noqa: F401  the student-alone final return's evaluations, read by the reports
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the repo: runs start there, locally and on Ray
 PAPER_SEEDS = (42, 100, 250, 500, 1000)

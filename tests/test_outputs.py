@@ -19,35 +19,62 @@ TINY_GRID = ["--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "2048
 
 # ------------------------------------------------------------------ one write guard
 
-# calls that write a file: a module's function, or a method whatever its object; any of them, an open() in a writing mode or
-# a tarfile opened to write, outside common/outputs.py bypasses the guard
-WRITING_FUNCTIONS = {"os": {"replace", "rename", "symlink", "link"}, "shutil": {"copy", "copyfile", "copy2", "copytree", "move"},
-                     "json": {"dump"}, "torch": {"save"}, "np": {"save", "savez", "savetxt"}, "pickle": {"dump"}}
-WRITING_METHODS = {"write_text", "write_bytes", "savefig", "symlink_to", "to_csv"}
-ALLOWED = {"common/outputs.py": None,  # the guard itself
-           "experiments/report.py": {"symlink"},  # a finished run linked into a temporary folder of the archive's runs
-           "tests/conftest.py": None}  # the skipped tests' ids for .ci/run
+# calls that write or delete a file: a module's function (however imported), or a method whatever its object; any of them, or
+# an open() in a writing mode (or one the scan cannot read), outside common/outputs.py bypasses the guard unless ALLOWED says why
+WRITING_FUNCTIONS = {"os": {"replace", "rename", "symlink", "link", "open", "remove", "unlink"},
+                     "shutil": {"copy", "copyfile", "copy2", "copytree", "move", "rmtree"}, "json": {"dump"}, "torch": {"save"},
+                     "np": {"save", "savez", "savetxt"}, "numpy": {"save", "savez", "savetxt"}, "pickle": {"dump"},
+                     "tarfile": {"TarFile"}}
+WRITING_METHODS = {"write_text", "write_bytes", "savefig", "symlink_to", "to_csv", "extractall", "unlink", "rmdir"}
+LIBRARY_WRITERS = {"SummaryWriter", "Monitor", "RunConfig", "create_study"}  # libraries that write files of their own
+ALLOWED = {
+    ("common/outputs.py", None): "the guard itself",
+    ("tests/conftest.py", None): "the skipped tests' ids for .ci/run, into a file .ci/run names",
+    ("experiments/report.py", "symlink"): "a finished run linked into the temporary folder of an archive's runs",
+    ("experiments/report.py", "shutil.rmtree"): "an archived run's copy in that temporary folder, replaced by the link",
+    ("experiments/store.py", "extractall"): "an archive unpacked into a new temporary folder",
+    ("experiments/store.py", "shutil.rmtree"): "that temporary folder, removed at exit",
+    ("experiments/launch.py", "shutil.rmtree"): "an unfinished run's folder, emptied before it is run again",
+    ("experiments/ray_backend.py", "shutil.rmtree"): "an unfinished run's folder, emptied before its files come back from Ray",
+    ("common/seeds.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
+    ("train_teacher.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
+    ("train_teacher_td3.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
+    ("benchmarks/sb3_peers.py", "Monitor"): "SB3's monitor.csv, in the new folder new_run_dir made",
+    ("tune.py", "RunConfig"): "Ray Tune's trial folders, under --runs-dir",
+    ("tune.py", "create_study"): "the study's own storage, which a rerun resumes",
+}
 
 
 def writes_outside_the_guard(path: str, text: str) -> list:
-    """(line, what) of each write in a file's source that does not go through common.outputs. A savefig or torch.save handed
-    to outputs.write_with as a lambda is the guard's."""
+    """(line, what) of each write in a file's source that does not go through common.outputs and ALLOWED does not name. A
+    savefig or torch.save handed to outputs.write_with in a lambda is the guard's."""
+    if (path, None) in ALLOWED:
+        return []
     tree, found = ast.parse(text), []
+    imported = {alias.asname or alias.name: node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                for alias in node.names}
     guarded = {id(node) for call in ast.walk(tree) if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "write_with"
-               for node in ast.walk(call)}
+               for node in ast.walk(call.args[1]) if len(call.args) > 1 and isinstance(call.args[1], ast.Lambda)}
     for node in ast.walk(tree):
-        if not isinstance(node, ast.Call) or id(node) in guarded:
+        if not isinstance(node, ast.Call):
             continue
         func = node.func
         name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
-        owner = getattr(func.value, "id", None) if isinstance(func, ast.Attribute) else None
-        modes = [a.value for a in node.args[1:2] + [k.value for k in node.keywords if k.arg == "mode"] if isinstance(a, ast.Constant)]
-        writing_mode = any(isinstance(m, str) and (m[:1] in ("w", "a", "x") or "+" in m) for m in modes)
+        owner = getattr(func.value, "id", None) if isinstance(func, ast.Attribute) else imported.get(name)
+        if id(node) in guarded and name in ("savefig", "save"):
+            continue
+        # open(path, mode) and io/lzma/gzip/tarfile.open(path, mode); a path's own path.open(mode)
+        plain = isinstance(func, ast.Name) or owner in ("io", "tarfile", "lzma", "gzip", "bz2")
+        modes = (node.args[1:2] if plain else node.args[:1]) + [k.value for k in node.keywords if k.arg == "mode"]
+        strings = [m.value for m in modes if isinstance(m, ast.Constant) and isinstance(m.value, str)]
+        unread = plain and len(strings) < len(modes)  # a mode held in a variable: the scan cannot tell, so it counts
+        writing_mode = unread or any(m[:1] in ("w", "a", "x") or "+" in m for m in strings)
         in_memory = any(k.arg == "fileobj" for k in node.keywords)  # a tarfile built in a buffer, which outputs then writes
-        if (name == "open" and writing_mode and not in_memory and owner in (None, "tarfile")) or name in WRITING_METHODS \
-                or name in WRITING_FUNCTIONS.get(owner, ()):
-            if name not in (ALLOWED.get(path) or ()):
-                found.append((node.lineno, f"{owner + '.' if owner else ''}{name}"))
+        what = f"{owner + '.' if owner and isinstance(func, ast.Attribute) else ''}{name}"
+        if (name == "open" and owner != "os" and writing_mode and not in_memory) or name in WRITING_METHODS \
+                or name in WRITING_FUNCTIONS.get(owner, ()) or name in LIBRARY_WRITERS:
+            if (path, what) not in ALLOWED and (path, name) not in ALLOWED:
+                found.append((node.lineno, what))
     return found
 
 
@@ -57,8 +84,6 @@ def test_every_write_goes_through_the_guard():
     bypasses = []
     for path in sources:
         rel = os.path.relpath(path, ROOT)
-        if rel in ALLOWED and ALLOWED[rel] is None:
-            continue
         bypasses += [f"{rel}:{line} {what}" for line, what in writes_outside_the_guard(rel, open(path).read())]
     assert bypasses == [], "writes that bypass common.outputs:\n" + "\n".join(bypasses)
 
@@ -67,13 +92,16 @@ def test_the_scan_finds_each_kind_of_write_it_looks_for():
     """The scan above must be able to fail: each way of writing is found, the guarded ones are not."""
     text = "\n".join(["open(p, 'w')", "open(p, mode='a')", "open(p, 'x')", "open(p, 'r+')", "json.dump(v, f)", "torch.save(x, p)",
                       "fig.savefig(p)", "os.replace(a, b)", "shutil.copyfile(a, b)", "Path(p).write_text('x')",
-                      "tarfile.open(p, 'w:xz')", "os.symlink(a, b)",
+                      "tarfile.open(p, 'w:xz')", "os.symlink(a, b)", "Path(p).open('w')", "p.open(mode='a')", "io.open(p, 'wb')",
+                      "lzma.open(p, 'w')", "open(p, mode)", "os.open(p, flags)", "copyfile(a, b)", "numpy.save(p, x)",
+                      "shutil.rmtree(d)", "SummaryWriter(d)", "write_with(p, lambda tmp: open(q, 'w'))",
                       "open(p)", "open(p, 'rb')", "s.replace('a', 'b')", "copy.copy(args)", "tarfile.open(p, 'r:xz')",
-                      "write_with(p, lambda tmp: torch.save(x, tmp), False)"])
-    assert [line for line, _ in writes_outside_the_guard("x.py", text)] == list(range(1, 13))
+                      "archive.open(name)", "tarfile.open(fileobj=b, mode='w')", "write_with(p, lambda tmp: torch.save(x, tmp), False)",
+                      "from shutil import copyfile"])
+    assert [line for line, _ in writes_outside_the_guard("x.py", text)] == list(range(1, 24))
 
 
-def test_write_file_never_replaces_without_leave_and_leaves_no_temporary_file(tmp_path):
+def test_write_file_replaces_only_when_told_and_leaves_no_temporary_file(tmp_path):
     path = tmp_path / "a.md"
     outputs.write_file(str(path), "first")
     with pytest.raises(UserError, match="a.md exists: give --overwrite to replace it"):
@@ -88,12 +116,11 @@ def test_write_file_never_replaces_without_leave_and_leaves_no_temporary_file(tm
 # ------------------------------------------------------------------ reports: only the same grid's, from all its runs
 
 
-def test_a_grid_that_is_not_its_suites_own_reports_into_scratch_said_in_one_line(tmp_path, capsys):
+def test_a_grid_that_is_not_its_suites_own_reports_into_scratch_beside_its_runs(tmp_path):
     args = cli.parse_args(reproduce.Args, [*TINY_GRID, "--runs-dir", str(tmp_path)])
     reproduce.resolve_out_dir(args)
     assert args.out_dir == os.path.join(str(tmp_path), "reports", "paper") and args.scratch_out
-    said = capsys.readouterr().out
-    assert said.count("\n") == 1 and "not the paper suite's own (--methods, --seeds, --total-timesteps, --bootstrap-resamples" in said
+    assert args.differ == ["methods", "seeds", "total_timesteps", "bootstrap_resamples"]  # main says so in one line
     own = cli.parse_args(reproduce.Args, ["--suite", "sparse", "--workers", "1", "--seeds-per-process", "10"])  # how, not what
     reproduce.resolve_out_dir(own)
     assert own.out_dir is None and suites.resolve_suite(own).out_dir == "results/sparse"
@@ -113,6 +140,24 @@ def test_a_trial_grid_and_its_report_only_never_touch_the_committed_suite(tmp_pa
         assert f"its report goes to {tmp_path}/reports/paper, not results/paper" in result.stdout
     assert (tmp_path / "reports" / "paper" / "report.md").exists()
     assert committed("results/paper") | {k: v for k, v in before.items() if k.endswith("README.md")} == before
+
+
+@pytest.mark.slow
+def test_a_trial_grids_report_only_reads_the_suites_committed_archive(tmp_path):
+    result = run_script("reproduce.py", "--methods", "ppo", "--report-only", "--bootstrap-resamples", "100", "--runs-dir", str(tmp_path))
+    assert result.returncode == 0 and "reading them from results/paper/runs.tar.xz" in result.stdout, result.stderr
+    assert "10 runs, 10 finished" in (tmp_path / "reports" / "paper" / "report.md").read_text()
+
+
+def test_a_report_folder_holding_any_report_file_is_another_grids_unless_it_records_this_one(tmp_path):
+    args = cli.parse_args(reproduce.Args, [*TINY_GRID, "--out-dir", str(tmp_path)])
+    suites.resolve_suite(args)
+    (tmp_path / "student_alone.png").write_bytes(b"a figure, no report.md")
+    with pytest.raises(UserError, match="another grid"):
+        report.may_replace(args)
+    args = cli.parse_args(reproduce.Args, [*TINY_GRID, "--runs-dir", "results"])
+    reproduce.resolve_out_dir(args)  # a scratch folder under results/ is not scratch
+    assert args.out_dir == os.path.join("results", "reports", "paper") and not args.scratch_out
 
 
 def test_another_grids_report_is_refused_before_any_run_and_the_same_grid_with_fewer_runs_after(tmp_path):
@@ -158,16 +203,23 @@ def test_an_existing_tune_out_is_refused_unless_it_is_this_studys_own(tmp_path, 
     assert os.path.getmtime(committed_study) == before and not (tmp_path / "runs").exists()
 
 
-def test_a_tune_out_of_the_same_study_in_the_same_storage_is_rewritten(tmp_path):
-    pytest.importorskip("optuna")
-    storage = tmp_path / "s.db"
-    storage.write_bytes(b"")  # an empty file is an empty sqlite database
-    out = tmp_path / "summary.json"
-    out.write_text(json.dumps({"study": "ppo__LunarLander-v3__512", "storage": f"sqlite:///{storage}", "trials": []}))
-    argv = ["--method", "ppo", "--total-timesteps", "512", "--storage", f"sqlite:///{storage}", "--out", str(out)]
+def test_a_tune_out_is_rewritten_only_as_the_summary_of_the_study_its_storage_holds(tmp_path):
+    optuna = pytest.importorskip("optuna")
+    storage, out = f"sqlite:///{tmp_path / 's.db'}", tmp_path / "summary.json"
+    argv = ["--method", "ppo", "--total-timesteps", "512", "--storage", storage, "--out", str(out)]
+    summary = {"study": "ppo__LunarLander-v3__512", "storage": storage, "trials": [{"number": 0, "value": 12.5}]}
+    out.write_text(json.dumps(summary))
+    with pytest.raises(UserError, match="summary.json exists"):  # no storage: a new study
+        tune.check_args(cli.parse_args(tune.Args, argv))
+    study = optuna.create_study(storage=storage, study_name="ppo__LunarLander-v3__512", direction="maximize")
+    with pytest.raises(UserError, match="summary.json exists"):  # the study in the storage does not hold the summary's trial
+        tune.check_args(cli.parse_args(tune.Args, argv))
+    study.add_trial(optuna.trial.create_trial(params={}, distributions={}, value=12.5))
     args = cli.parse_args(tune.Args, argv)
-    tune.check_args(args)  # this study's own summary: a rerun resumes it and rewrites it
+    tune.check_args(args)  # the same study, every trial it lists still held: a rerun resumes and rewrites it
     assert args.replace_out
+    with pytest.raises(UserError, match="is named for two of the outputs"):  # the summary never replaces the study's storage
+        tune.check_args(cli.parse_args(tune.Args, [*argv[:-1], str(tmp_path / "s.db")]))
 
 
 @pytest.mark.parametrize("make, message", [
@@ -181,11 +233,12 @@ def test_a_storage_that_is_no_sqlite_file_is_refused_in_one_line(tmp_path, capsy
     assert not (tmp_path / "runs").exists()
 
 
-def test_a_teacher_and_its_json_can_never_be_the_same_path(tmp_path):
-    result = run_script("train_teacher.py", "--import-sb3", str(tmp_path / "model.zip"), "--env-id", "CartPole-v1", "--save-path",
-                        str(tmp_path / "x.json"))
-    assert result.returncode == 2 and "a teacher's JSON is written beside it as x.json, the same file" in result.stderr, result.stderr
-    assert result.stderr.count("\n") == 1 and not os.listdir(tmp_path)
+@pytest.mark.parametrize("script, env_id", [("train_teacher.py", "CartPole-v1"), ("train_teacher_td3.py", "Pendulum-v1")])
+def test_a_teacher_and_its_json_can_never_be_the_same_path(tmp_path, script, env_id):
+    for how in (["--import-sb3", str(tmp_path / "model.zip")], ["--total-timesteps", "100", "--runs-dir", str(tmp_path / "runs")]):
+        result = run_script(script, *how, "--env-id", env_id, "--save-path", str(tmp_path / "x.json"))
+        assert result.returncode == 2 and "a teacher's JSON is written beside it as x.json, the same file" in result.stderr, result.stderr
+        assert result.stderr.count("\n") == 1 and not os.listdir(tmp_path)
 
 
 def test_a_benchmark_replaces_only_its_own_table(tmp_path, monkeypatch):
@@ -208,6 +261,10 @@ def test_a_benchmark_replaces_only_its_own_table(tmp_path, monkeypatch):
         else:
             with pytest.raises(UserError, match="speed.md exists: give --overwrite"):
                 speed.check_args(args)
+    argv = ["--suite", "td3", "--out", str(tmp_path / "table.json")]  # a table whose JSON would be itself
+    monkeypatch.setattr(sys, "argv", ["speed.py", *argv])
+    with pytest.raises(UserError, match="table.json is named for two of the outputs"):
+        speed.check_args(cli.parse_args(speed.Args, argv))
 
 
 # ------------------------------------------------------------------ one line, exit 2, nothing written
@@ -283,6 +340,7 @@ def fake_readme(tmp_path, monkeypatch, text: str):
     ("PRM ends at 999.9.\n<!-- /results:x -->\n", "marker <!-- /results:x --> is unbalanced"),
     ("<!-- results:x -->\nPRM ends at 234.2.\n<!-- /results:x -->\n" * 2, "has the block(s) x twice"),
     ("no block at all\n", "lacks the block(s) x"),
+    ("<!-- results:x --> stale\nPRM ends at 234.2.\n<!-- /results:x -->\n", "must each stand alone on a line"),
     ("<!-- results:x -->\n<!-- results:y -->\n<!-- /results:y -->\n<!-- /results:x -->\n", "is unbalanced (block x is still open)"),
 ])
 def test_readme_check_fails_on_a_missing_duplicated_or_unbalanced_marker(tmp_path, monkeypatch, capsys, text, message):
