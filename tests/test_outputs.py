@@ -194,6 +194,12 @@ def test_every_committed_report_records_its_suites_own_grid():
 
 
 def test_an_existing_tune_out_is_refused_unless_it_is_this_studys_own(tmp_path, capsys, monkeypatch):
+    import importlib.machinery
+    import importlib.util
+
+    real = importlib.util.find_spec  # optuna there or not (README's install has none): the refusal is the --out's
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: real(name, *a) or (
+        importlib.machinery.ModuleSpec(name, None) if name == "optuna" else None))
     monkeypatch.setattr(tune, "main", lambda args: pytest.fail("a refused command ran"))
     committed_study = os.path.join(ROOT, "results", "tuning", "prm.json")
     before = os.path.getmtime(committed_study)
