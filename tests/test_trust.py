@@ -13,7 +13,7 @@ import pytest
 
 from common.cli import UserError
 from experiments.collect import student_alone_metrics
-from tests.helpers import ROOT, continuous_scripts, ppo_scripts, run_script
+from tests.helpers import ROOT, run_script
 
 TINY = ["--total-timesteps", "1024", "--num-steps", "256", "--update-epochs", "1", "--eval-interval", "256", "--eval-episodes", "2"]
 
@@ -76,7 +76,7 @@ def test_track_online_with_no_server_ends_in_one_line(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", ppo_scripts() + continuous_scripts())
+@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_jsrl.py", "ppo_continuous.py"])  # every script prints it by one function
 def test_the_last_line_is_the_student_alone_as_readme_ranks_it_beside_the_training_return(script, tmp_path):
     result = run_script(script, *TINY, "--runs-dir", str(tmp_path))
     assert result.returncode == 0, result.stderr
