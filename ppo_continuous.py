@@ -27,7 +27,7 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, progress_line, run_seeds, start_runs
 
 
 @dataclass
@@ -368,8 +368,8 @@ def main(args: Args):
                     "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),
                     **run.stats, "charts/action_std": run.agent.log_std.detach().exp().mean().item(),
                     "charts/SPS": int(global_step * len(runs) / (time.time() - start_time))})
-                run.evaluator.maybe_evaluate(run.policy, global_step, final=iteration == num_iterations,
-                                             log_std=run.agent.log_std.detach().numpy(), normalize=run.envs.normalize)
+            evaluate_runs(runs, global_step, final=iteration == num_iterations,  # every seed's episodes stepped together
+                          log_stds=[run.agent.log_std.detach().numpy() for run in runs])
             if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
                 last_print = time.time()
                 print(progress_line(runs, global_step, num_iterations * batch_size, start_time), flush=True)

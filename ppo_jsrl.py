@@ -34,7 +34,7 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import run_episodes, save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, progress_line, run_seeds, start_runs
 from common.teacher import find_teacher, load_teacher
 
 JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations: held out from training's and the student's
@@ -463,7 +463,6 @@ def main(args: Args):
                 run.stats["jsrl/env_steps_spent"] = global_step + run.curriculum_env_steps
                 run.stopped_at = global_step if final else None
                 if record.seed(s) is None:  # every step was the guide's: no update
-                    run.evaluator.maybe_evaluate(run.policy, global_step, final=final, normalize=run.envs.normalize)
                     continue
                 mean_terms, logratio = record.seed(s)
                 run.check_finite("loss", torch.tensor(list(mean_terms.values())), global_step, "is the learning rate too large?")
@@ -472,7 +471,8 @@ def main(args: Args):
                     "losses/approx_kl": approx_kl(logratio),
                     "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),
                     **run.stats, "charts/SPS": int(sum(run.stopped_at or global_step for run in runs) / (time.time() - start_time))})
-                run.evaluator.maybe_evaluate(run.policy, global_step, final=final, normalize=run.envs.normalize)
+            evaluating = [run for run in runs if run.stopped_at in (None, global_step)]  # not those stopped before this rollout
+            evaluate_runs(evaluating, global_step, final=[run.stopped_at == global_step for run in evaluating])  # stepped together
             done = all(run.stopped_at is not None for run in runs)
             if time.time() - last_print >= args.progress_interval or done:
                 last_print = time.time()

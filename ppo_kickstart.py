@@ -31,7 +31,7 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, progress_line, run_seeds, start_runs
+from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, progress_line, run_seeds, start_runs
 from common.teacher import find_teacher, load_teacher
 
 
@@ -403,7 +403,7 @@ def main(args: Args):
                     "losses/approx_kl": approx_kl(logratio),
                     "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),
                     **run.stats, "charts/SPS": int(global_step * len(runs) / (time.time() - start_time))})
-                run.evaluator.maybe_evaluate(run.policy, global_step, final=iteration == num_iterations, normalize=run.envs.normalize)
+            evaluate_runs(runs, global_step, final=iteration == num_iterations)  # every seed's episodes stepped together
             if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
                 last_print = time.time()
                 print(progress_line(runs, global_step, num_iterations * batch_size, start_time), flush=True)

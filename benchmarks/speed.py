@@ -86,7 +86,10 @@ def measure(command: list, args: Args, scratch: str, name: str, seeds=None) -> d
         summary = json.load(f)
     # the share of its time a ppo_prm.py run spent on the score, timed inside the run
     prm_share = summary["prm_seconds"] / summary["seconds"] if "prm_seconds" in summary else None
-    return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024, "prm_share": prm_share, "cpu": usage.ru_utime + usage.ru_stime,
+    # and on the student's evaluations (a pack's step together: each seed's summary has the pack's time)
+    eval_share = summary["eval_seconds"] / summary["seconds"] if "eval_seconds" in summary else None
+    return {"sps": summary["sps"], "peak_mb": usage.ru_maxrss / 1024, "prm_share": prm_share, "eval_share": eval_share,
+            "cpu": usage.ru_utime + usage.ru_stime,
             "steps": summary.get("global_step", args.total_timesteps) * (seeds or 1),
             "eval_steps": summary.get("eval_env_steps", 0) * (seeds or 1),
             "seconds": summary.get("seconds")}
@@ -134,16 +137,18 @@ def seeds_suite(args: Args, scratch: str) -> list:
              "repeats, one thread a process, interleaved (each script at every pack size, then the next script, then the next repeat).",
              "", "Rate: the seeds' env steps over the process's CPU seconds (user + system, start-up included). Each ratio is against "
              f"the same script with {first} seed(s) in the same repeat; the headline is the median of those ratios.", "",
+             "Evaluation: the share of the learning loop's time spent in the student's evaluations (timed inside the run).", "",
              "| script | seeds a process | seed-steps per CPU-second, per repeat | ratio, median | ratio per repeat | loop SPS (median) "
-             "| peak memory MB (max) |", "|---|---|---|---|---|---|---|"]
+             "| evaluation (median) | peak memory MB (max) |", "|---|---|---|---|---|---|---|---|"]
     for label, _, _ in SEED_SCRIPTS:
         for size in args.pack_sizes:
             rs = results[(label, size)]
             ratios = [r["rate"] / b["rate"] for r, b in zip(rs, results[(label, first)])]
-            headline[f"{label} x{size}"] = dict(ratio=statistics.median(ratios), peak_mb=max(r["peak_mb"] for r in rs))
+            headline[f"{label} x{size}"] = dict(ratio=statistics.median(ratios), peak_mb=max(r["peak_mb"] for r in rs),
+                                                eval_share=statistics.median(r["eval_share"] for r in rs))
             lines.append(f"| {label} | {size} | {', '.join(str(round(r['rate'])) for r in rs)} | {statistics.median(ratios):.2f}x "
                          f"| {', '.join(f'{x:.2f}' for x in ratios)} | {statistics.median(r['sps'] for r in rs):.0f} "
-                         f"| {max(r['peak_mb'] for r in rs):.0f} |")
+                         f"| {statistics.median(r['eval_share'] for r in rs):.0%} | {max(r['peak_mb'] for r in rs):.0f} |")
     lines += ["", "The floor: the env's own stepping, measured alone (random actions), for the training and the evaluation steps of "
               "the runs above; no batching of the learner removes it.", "",
               "| script | env | CPU us an env step, env alone | eval steps per training step | floor: seed-steps per CPU-second |",

@@ -7,6 +7,7 @@ training (StudentEvaluator).
 
 import csv
 import os
+import time
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -91,35 +92,48 @@ class StudentEvaluator:
         self.env_id, self.writer, self.interval, self.episodes = env_id, writer, interval, episodes
         self.rng = np.random.default_rng([seed, PERIODIC_EVAL_SEED_OFFSET])
         self.next_step, self.env_steps, self.count, self.means = interval, 0, 0, {mode: [] for mode in MODES}
+        self.seconds = 0.0  # spent in its evaluations (in a pack's, the whole pack's: they step together)
         self.file = open(os.path.join(run_dir, EVAL_FILE), "x", newline="") if interval > 0 else None
         if self.file:
             self.csv = csv.writer(self.file)
             self.csv.writerow(["global_step", "mode", "episode", "seed", "return", "length"])
             self.envs = [gym.make(env_id) for _ in range(2 * episodes)]
 
-    def maybe_evaluate(self, policy, global_step: int, final: bool = False, log_std: np.ndarray | None = None, normalize=None):
-        """Evaluate policy (obs batch -> logits, numpy; or with log_std given, the mean of a diagonal Gaussian with that
-        state-independent log std) if an evaluation is due at global_step; always at the end. normalize: what the policy
-        sees of a raw observation (a normalising wrapper's statistics, as they stand: evaluation updates nothing)."""
-        if self.file is None or not (global_step >= self.next_step or final):
-            return
-        while self.next_step <= global_step:
-            self.next_step += self.interval
+    def due(self, global_step: int, final: bool = False) -> bool:
+        """Whether an evaluation is due at global_step: every interval steps, and always at the end."""
+        return self.file is not None and (global_step >= self.next_step or final)
+
+    def env_seeds(self) -> np.ndarray:
+        """The env seeds of this evaluation's episodes: its n start states, deterministic then sampled."""
+        seeds = PERIODIC_EVAL_SEED_OFFSET + self.count * self.episodes + np.arange(self.episodes)
+        return np.concatenate([seeds, seeds])
+
+    def actor(self, policy, log_std: np.ndarray | None = None, normalize=None):
+        """act(obs, index) for this evaluation's envs: policy (obs batch -> logits, numpy; or with log_std given, the mean of a
+        diagonal Gaussian with that state-independent log std) on what normalize makes of a raw observation (a normalising
+        wrapper's statistics, as they stand: evaluation updates nothing)."""
         n = self.episodes
         std = None if log_std is None else np.exp(log_std)  # once an evaluation, not once a step
 
-        def act(obs, _, index):  # envs 0..n-1 act deterministically, n..2n-1 sample (Gumbel-max for logits), from its own RNG
+        def act(obs, index):  # envs 0..n-1 act deterministically, n..2n-1 sample (Gumbel-max for logits), from its own RNG
             out, sampled = policy(normalize(obs) if normalize else obs), index >= n
             if std is None:
                 return np.where(sampled, (out + self.rng.gumbel(size=out.shape)).argmax(-1), out.argmax(-1))
             return (out + sampled[:, None] * std * self.rng.standard_normal(out.shape)).astype(np.float32)
 
-        seeds = PERIODIC_EVAL_SEED_OFFSET + self.count * n + np.arange(n)
-        returns, lengths = run_episodes(self.envs, np.concatenate([seeds, seeds]), act)
+        return act
+
+    def record(self, global_step: int, returns: np.ndarray, lengths: np.ndarray, seconds: float):
+        """This evaluation's episodes (in env order), which took seconds: rows of eval.csv and means in TensorBoard; the next
+        one is set."""
+        while self.next_step <= global_step:
+            self.next_step += self.interval
+        n, seeds = self.episodes, self.env_seeds()
         self.count += 1
         self.env_steps += int(lengths.sum())
+        self.seconds += seconds
         for k, (total, length) in enumerate(zip(returns, lengths)):
-            self.csv.writerow([global_step, MODES[k // n], k % n + 1, seeds[k % n], f"{total:.4f}", length])
+            self.csv.writerow([global_step, MODES[k // n], k % n + 1, seeds[k], f"{total:.4f}", length])
         self.file.flush()
         for m, mode in enumerate(MODES):
             self.means[mode].append(float(returns[m * n:(m + 1) * n].mean()))
@@ -129,13 +143,41 @@ class StudentEvaluator:
 
     def summary(self) -> dict:
         last = {mode: values[-1] if values else None for mode, values in self.means.items()}
-        return dict(eval_env_steps=self.env_steps, final_eval_return=last["deterministic"], final_eval_return_sampled=last["sampled"])
+        return dict(eval_env_steps=self.env_steps, eval_seconds=self.seconds, final_eval_return=last["deterministic"],
+                    final_eval_return_sampled=last["sampled"])
 
     def close(self):
         if self.file:
             self.file.close()
             for env in self.envs:
                 env.close()
+
+
+def evaluate_students(evaluators: list, policies: list, global_step: int, final=False, log_stds=None, normalizes=None):
+    """The evaluations due at global_step (final: one flag for all, or one a student) of several students, a pack's seeds,
+    whose episodes step together: one run_episodes over all their envs, each student acting on its own envs as alone (its
+    policy, log std, normalisation and RNG stream, drawn in the same order), so each eval.csv is the one its evaluation alone
+    writes. Each student's forward stays its own matmul over its own running envs: BLAS rounds a row differently with the
+    row count (its blocking), so one stacked forward over the pack would change the actions. See StudentEvaluator.actor."""
+    count = len(evaluators)
+    finals = final if isinstance(final, list) else [final] * count
+    log_stds, normalizes = log_stds or [None] * count, normalizes or [None] * count
+    due = [k for k in range(count) if evaluators[k].due(global_step, finals[k])]
+    if not due:
+        return
+    acts = [evaluators[k].actor(policies[k], log_stds[k], normalizes[k]) for k in due]
+    starts = np.cumsum([0] + [len(evaluators[k].envs) for k in due])  # student j's envs: starts[j] .. starts[j + 1] - 1
+
+    def act(obs, _, index):  # index is sorted: each student's running envs are one slice of it
+        bounds = np.searchsorted(index, starts)
+        return np.concatenate([student(obs[a:b], index[a:b] - first)
+                               for student, first, a, b in zip(acts, starts, bounds[:-1], bounds[1:]) if b > a])
+
+    start = time.time()
+    returns, lengths = run_episodes([env for k in due for env in evaluators[k].envs],
+                                    np.concatenate([evaluators[k].env_seeds() for k in due]), act)
+    for k, a, b in zip(due, starts[:-1], starts[1:]):
+        evaluators[k].record(global_step, returns[a:b], lengths[a:b], time.time() - start)
 
 
 def read_evaluations(run_dir: str, mode: str = "deterministic") -> dict:

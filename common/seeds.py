@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from common.cli import UserError, check_finite
-from common.evaluate import StudentEvaluator
+from common.evaluate import StudentEvaluator, evaluate_students
 from common.metrics import EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, write_summary
 
 # The stacked parameters are strided views of one (seeds, parameters) tensor, and so are their gradients: autograd warns
@@ -114,6 +114,13 @@ def progress_line(runs: list, global_step: int, total: int, start_time: float, r
     seeds = f" | seeds {len(runs)}" if len(runs) > 1 else ""
     return (f"step {global_step:>8}/{total} | SPS {sps:>5}{seeds} | episodes {sum(len(run.episode_log.returns) for run in runs):>5} "
             f"| mean raw return (last 100) {np.nanmean(means) if np.isfinite(means).any() else np.nan:8.1f}")
+
+
+def evaluate_runs(runs: list, global_step: int, final=False, log_stds=None):
+    """Each run's student evaluation, where due (final: one flag for all, or one a run), their episodes stepped together
+    (evaluate_students): run.policy on what run.envs.normalize makes of an observation; log_stds: each run's, for a Gaussian."""
+    evaluate_students([run.evaluator for run in runs], [run.policy for run in runs], global_step, final, log_stds,
+                      [run.envs.normalize for run in runs])
 
 
 def close_runs(runs: list):

@@ -20,17 +20,19 @@ from tests.helpers import ROOT, continuous_scripts, ppo_scripts, run_script
 
 # The last commit before --seeds existed: one seed must still be its run, bit for bit.
 BEFORE_PACKS = "ffeec41"
+# The last commit whose packs evaluated seed after seed: a pack's eval.csv must still be what that wrote, byte for byte.
+BEFORE_PACK_EVALUATION = "a30aec4"
 SHORT = ["--total-timesteps", "1024", "--num-steps", "512", "--update-epochs", "2", "--eval-interval", "512", "--eval-episodes", "2",
          "--progress-interval", "1e9"]
 # What today's flags must say for a run to be the one the code before packs made (later changes of defaults, undone)
 AS_BEFORE = {script: ["--no-norm-obs", "--no-norm-reward"] for script in continuous_scripts()}
 
 
-def old_tree(tmp_path_factory):
-    """The repo at BEFORE_PACKS, extracted with git archive; None where git or that commit is not at hand."""
-    target = tmp_path_factory.mktemp("before_packs")
+def old_tree(tmp_path_factory, commit=BEFORE_PACKS):
+    """The repo at commit, extracted with git archive; None where git or that commit is not at hand."""
+    target = tmp_path_factory.mktemp(f"at_{commit}")
     try:
-        archive = subprocess.run(["git", "archive", BEFORE_PACKS], cwd=ROOT, capture_output=True, timeout=60, check=True).stdout
+        archive = subprocess.run(["git", "archive", commit], cwd=ROOT, capture_output=True, timeout=60, check=True).stdout
         subprocess.run(["tar", "-x", "-C", str(target)], input=archive, check=True, timeout=60)
     except (OSError, subprocess.SubprocessError):
         return None
@@ -73,6 +75,29 @@ def test_a_packed_seed_starts_as_its_solo_run(script, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("script", ["ppo_baseline.py", "ppo_continuous.py", "ppo_jsrl.py"])
+def test_a_packs_evaluations_step_together_and_write_what_seed_after_seed_wrote(script, tmp_path_factory, tmp_path):
+    """Evaluation has envs and an RNG of its own, so a pack trains alike either way: its eval.csv files, every evaluation of
+    every seed (JSRL's seeds stop at budgets of their own), are byte for byte the code's before they stepped together."""
+    old = old_tree(tmp_path_factory, BEFORE_PACK_EVALUATION)
+    if old is None:
+        pytest.skip(f"needs git and commit {BEFORE_PACK_EVALUATION} (a clone with its history)")
+    # the combined policy's evaluations spend each seed's budget apart: seed 3 stops a rollout before 4 and 5
+    jsrl = ["--guide-steps", "40", "--total-timesteps", "2450", "--jsrl-eval-interval", "512", "--jsrl-eval-episodes", "2"]
+    flags = ["--seeds", "3", "4", "5", *SHORT, "--eval-episodes", "3", *(jsrl if script == "ppo_jsrl.py" else [])]
+    before = subprocess.run([sys.executable, script, *flags, "--runs-dir", str(tmp_path), "--run-name", "before{seed}"], cwd=old,
+                            capture_output=True, text=True, timeout=300)
+    now = run_script(script, *flags, "--runs-dir", str(tmp_path), "--run-name", "now{seed}")
+    assert before.returncode == 0 and now.returncode == 0, before.stderr + now.stderr
+    last_steps = set()
+    for seed in (3, 4, 5):
+        rows = (tmp_path / f"now{seed}" / "eval.csv").read_text()
+        assert rows.count("\n") > 1 + 2 * 3 and rows == (tmp_path / f"before{seed}" / "eval.csv").read_text()
+        last_steps.add(rows.splitlines()[-1].split(",")[0])
+    assert len(last_steps) == (2 if script == "ppo_jsrl.py" else 1)
+
+
+@pytest.mark.slow
 def test_a_pack_and_solo_runs_agree_in_distribution_on_a_short_task(tmp_path):
     """CartPole learns within 16k steps: six seeds as one pack and as six processes end at returns no test tells apart."""
     from scipy import stats
@@ -88,6 +113,40 @@ def test_a_pack_and_solo_runs_agree_in_distribution_on_a_short_task(tmp_path):
     assert final["solo"].mean() > 60  # it learned: the comparison means something
     assert stats.mannwhitneyu(final["pack"], final["solo"]).pvalue > 0.05
     assert abs(final["pack"].mean() - final["solo"].mean()) < 0.25 * final["solo"].mean()
+
+
+@pytest.mark.parametrize("env_id", ["LunarLander-v3", "LunarLanderContinuous-v3"])
+def test_students_evaluated_together_write_what_each_writes_alone(env_id, tmp_path):
+    """evaluate_students over three students (each its own policy, log std and normalisation) writes each one's eval.csv as
+    its evaluation alone does, and leaves its RNG where alone; a student not due is left out."""
+    from common.evaluate import StudentEvaluator, evaluate_students
+    from common.networks import NumpyMLP
+
+    class Quiet:
+        def add_scalar(self, *_):
+            pass
+
+    continuous = env_id.endswith("Continuous-v3")
+    torch.manual_seed(0)
+    policies = [NumpyMLP(mlp(8, [16], 2 if continuous else 4, out_gain=1.0)) for _ in range(3)]
+    log_stds = [np.full(2, -1.0 + 0.5 * k, np.float32) for k in range(3)] if continuous else None
+    normalizes = [lambda obs, k=k: (obs * (1 + k)).astype(np.float32) for k in range(3)]
+    made = {}
+    for kind in ("pack", "alone"):
+        made[kind] = [StudentEvaluator(env_id, str(tmp_path / f"{kind}{k}"), Quiet(), 512, 3, seed=k)
+                      for k in range(3) if not os.makedirs(tmp_path / f"{kind}{k}")]
+    for step, final in ((512, False), (700, [False, True, False]), (1024, True)):  # at 700 only student 1 (its end)
+        evaluate_students(made["pack"], policies, step, final, log_stds, normalizes)
+        for k, evaluator in enumerate(made["alone"]):
+            evaluate_students([evaluator], [policies[k]], step, final if isinstance(final, bool) else final[k],
+                              log_stds and [log_stds[k]], [normalizes[k]])
+    for pack, alone in zip(made["pack"], made["alone"]):
+        pack.close()
+        alone.close()
+        assert pack.rng.random() == alone.rng.random()
+    for k in range(3):
+        rows = (tmp_path / f"pack{k}" / "eval.csv").read_text()
+        assert rows == (tmp_path / f"alone{k}" / "eval.csv").read_text() and rows.count("\n") == 1 + 6 * (3 if k == 1 else 2)
 
 
 def test_stacked_network_computes_each_seeds_own_function_and_gradient():
