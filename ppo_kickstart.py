@@ -31,7 +31,8 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.seeds import SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, progress_line, run_seeds, start_runs
+from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
+                          progress_line, run_seeds, start_runs)
 from common.teacher import find_teacher, load_teacher
 
 
@@ -305,12 +306,15 @@ def main(args: Args):
     # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor (a row a seed): see FlatAdam for why
     optimizer = FlatAdam(pack, lr=args.learning_rate, eps=args.adam_eps)
     for run in runs:
-        run.policy = NumpyMLP(run.agent.actor)  # acts in the rollout; views the actor's weights (made after the pack moved them)
-        run.next_obs = run.envs.reset(seed=run.seed)
+        run.policy = NumpyMLP(run.agent.actor)  # evaluates the student; views the actor's weights (made after the pack moved them)
         run.normalize_reward = RewardNormalizer(args.num_envs, args.gamma) if args.norm_reward else None
 
     batch_size = args.num_envs * args.num_steps
     num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
+    next_obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
+    pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
+    acting = pack_policy(pack.stacked.actor, len(runs))
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
@@ -320,8 +324,8 @@ def main(args: Args):
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             batches = []
-            for run in runs:  # each seed's rollout and advantages, as in a run of its own
-                rollout, run.next_obs = collect_rollout(run.envs, run.policy, run.rng, run.next_obs, args.num_steps)
+            rollouts, next_obs = collect_rollout(pack_envs, acting, pack_rng, next_obs, args.num_steps)  # every seed's
+            for run, (rollout, run.next_obs) in zip(runs, pack_envs.split(rollouts, next_obs)):  # each seed's advantages, as alone
                 run.stats = {}  # this update's scalars of the seed, logged with its losses
                 values, next_values = next_state_values(run.agent, rollout, run.next_obs)
                 rewards = rollout["rewards"] * args.reward_scale

@@ -24,8 +24,21 @@ def mlp(in_dim: int, hidden_sizes, out_dim: int, activation=nn.Tanh, out_gain: f
     return nn.Sequential(*layers)
 
 
+class StackedLinear(nn.Module):
+    """S linear layers as one: input (S, ..., in), weight (S, out, in), bias (S, out); one baddbmm for every seed."""
+
+    def __init__(self, weight: nn.Parameter, bias: nn.Parameter):
+        super().__init__()
+        self.weight, self.bias = weight, bias
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        flat = x.reshape(x.shape[0], -1, x.shape[-1])
+        out = torch.baddbmm(self.bias.unsqueeze(1), flat, self.weight.transpose(1, 2))
+        return out.reshape(*x.shape[:-1], out.shape[-1])
+
+
 class NumpyMLP:
-    """A numpy view of an nn.Sequential of Linear/Tanh/ReLU layers, for acting one step at a time.
+    """A numpy view of an nn.Sequential of Linear (or StackedLinear)/Tanh/ReLU layers, for acting one step at a time.
 
     On one observation and a 64-64 net, torch's per-operation overhead makes its forward plus sampling
     ~40 us against ~12 us here. The arrays are views of the torch parameters (no copy), so this always
@@ -37,6 +50,8 @@ class NumpyMLP:
         for module in net:
             if isinstance(module, nn.Linear):
                 self.layers.append((module.weight.detach().numpy().T, module.bias.detach().numpy()))
+            elif isinstance(module, StackedLinear):  # (seeds, out, in): an input (seeds, batch, in), each seed's rows by its own
+                self.layers.append((module.weight.detach().numpy().swapaxes(1, 2), module.bias.detach().numpy()[:, None]))
             elif isinstance(module, (nn.Tanh, nn.ReLU)):
                 self.layers.append(np.tanh if isinstance(module, nn.Tanh) else _relu)
             else:

@@ -5,6 +5,8 @@ advantage normalisation, evaluation and run folder (SeedRun). What they share is
 holds the seeds' copies of one network as one network with a leading seed axis, whose matrix products are batched
 (baddbmm), so one minibatch step serves every seed. On these 64-64 nets a step is dominated by per-operation overhead,
 which the seeds then share. The seeds share no weights, so the gradient of the sum of their losses is each seed's own.
+Acting is shared the same way: one collect_rollout steps every seed's envs, one actor forward a step for all (PackEnvs),
+and the seeds' evaluation episodes step together (evaluate_runs).
 
 A pack of one seed is the plain network itself: the run is bit for bit a solo run's (tested against the code before
 packs existed). In a pack of several, seed k's first rollout is its solo run's (same initial weights and RNG streams).
@@ -21,6 +23,7 @@ import torch.nn as nn
 from common.cli import UserError, check_finite
 from common.evaluate import StudentEvaluator, evaluate_students
 from common.metrics import EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, write_summary
+from common.networks import NumpyMLP, StackedLinear
 
 # The stacked parameters are strided views of one (seeds, parameters) tensor, and so are their gradients: autograd warns
 # that such a layout may be slower; it is what lets one clipping and one Adam call cover every seed.
@@ -136,17 +139,64 @@ def check_finite_seeds(what: str, values: torch.Tensor, runs: list, global_step:
         check_finite(what, values, global_step, hint, runs[int((~finite).nonzero()[0])].seed, len(runs))
 
 
-class StackedLinear(nn.Module):
-    """S linear layers as one: input (S, ..., in), weight (S, out, in), bias (S, out); one baddbmm for every seed."""
+class PackEnvs:
+    """The seeds' env sets as one of seeds * num_envs envs, seed s's at s * num_envs ..., so that one call of a script's own
+    collect_rollout steps every seed (with pack_policy and PackRNG): each seed's envs step as in its own run (their
+    normalisation too), and split() hands each seed its rollout as its own collect_rollout makes it."""
 
-    def __init__(self, weight: nn.Parameter, bias: nn.Parameter):
-        super().__init__()
-        self.weight, self.bias = weight, bias
+    def __init__(self, seed_envs: list):
+        self.seed_envs, self.per_seed = seed_envs, seed_envs[0].num_envs
+        self.num_envs, self.single_action_space = len(seed_envs) * self.per_seed, seed_envs[0].single_action_space
+        self.raw_obs = np.concatenate([envs.raw_obs for envs in seed_envs])
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        flat = x.reshape(x.shape[0], -1, x.shape[-1])
-        out = torch.baddbmm(self.bias.unsqueeze(1), flat, self.weight.transpose(1, 2))
-        return out.reshape(*x.shape[:-1], out.shape[-1])
+    def step(self, actions: np.ndarray):
+        """SameStepEnvs.step of every seed's envs, joined; an episode's env index is its place in the pack. final_obs of a seed
+        none of whose episodes ended is zeros, as its own collect_rollout leaves it."""
+        n = self.per_seed
+        steps = [envs.step(actions[s * n:(s + 1) * n]) for s, envs in enumerate(self.seed_envs)]
+        next_obs, rewards, terminated, truncated = (np.concatenate(field) for field in list(zip(*steps))[:4])
+        self.raw_obs = np.concatenate([envs.raw_obs for envs in self.seed_envs])
+        final_obs = self.raw_final_obs = None
+        if any(step[4] is not None for step in steps):
+            final_obs = np.concatenate([np.zeros_like(o) if f is None else f for o, _, _, _, f, _ in steps])
+            self.raw_final_obs = np.concatenate([np.zeros_like(o) if f is None else envs.raw_final_obs
+                                                 for (o, _, _, _, f, _), envs in zip(steps, self.seed_envs)])
+        episodes = [(s * n + i, *rest) for s, step in enumerate(steps) for i, *rest in step[5]]
+        return next_obs, rewards, terminated, truncated, final_obs, episodes
+
+    def split(self, rollout: dict, next_obs: np.ndarray) -> list:
+        """Each seed's (rollout, next_obs) from the pack's: its envs' columns (contiguous copies, as its own are) and episodes."""
+        n, parts = self.per_seed, []
+        for s in range(len(self.seed_envs)):
+            own = {key: np.ascontiguousarray(value[:, s * n:(s + 1) * n]) for key, value in rollout.items() if key != "episodes"}
+            own["episodes"] = [(step, i - s * n, *rest) for step, i, *rest in rollout["episodes"] if s * n <= i < (s + 1) * n]
+            parts.append((own, next_obs[s * n:(s + 1) * n].copy()))
+        return parts
+
+
+class PackRNG:
+    """The seeds' rollout generators as one, for collect_rollout's draw of shape (steps, seeds * num_envs, ...): each seed
+    draws its own envs' block from its own generator, as its own collect_rollout does."""
+
+    def __init__(self, rngs: list, per_seed: int):
+        self.rngs, self.per_seed = rngs, per_seed
+
+    def _draw(self, method: str, size) -> np.ndarray:
+        return np.concatenate([getattr(rng, method)(size=(size[0], self.per_seed, *size[2:])) for rng in self.rngs], axis=1)
+
+    def gumbel(self, size):
+        return self._draw("gumbel", size)
+
+    def standard_normal(self, size):
+        return self._draw("standard_normal", size)
+
+
+def pack_policy(actor: nn.Module, seeds: int):
+    """The pack's stacked actor (a leading seed axis) in numpy, acting on PackEnvs' seeds * num_envs observations in one
+    forward a step: seed s's rows by its weights, each seed's block one matmul of num_envs rows as its own policy's is
+    (BLAS rounds a row by the row count, so this keeps its actions bit for bit). Views the live weights."""
+    net = NumpyMLP(actor)
+    return lambda obs: net(obs.reshape(seeds, -1, obs.shape[-1])).reshape(len(obs), -1)
 
 
 class Step(NamedTuple):

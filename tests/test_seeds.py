@@ -149,6 +149,45 @@ def test_students_evaluated_together_write_what_each_writes_alone(env_id, tmp_pa
         assert rows == (tmp_path / f"alone{k}" / "eval.csv").read_text() and rows.count("\n") == 1 + 6 * (3 if k == 1 else 2)
 
 
+@pytest.mark.parametrize("script", ["ppo_baseline", "ppo_continuous"])
+def test_one_collect_rollout_over_a_pack_is_each_seeds_own(script):
+    """PackEnvs, PackRNG and pack_policy: every field of each seed's rollout, and its episodes, as its own collect_rollout
+    makes them (its envs, normalisation, RNG stream and actor), bit for bit."""
+    import importlib
+
+    from common.env import NormalizeObservation, SameStepEnvs
+    from common.networks import NumpyMLP
+    from common.seeds import PackEnvs, PackRNG, pack_policy
+
+    module = importlib.import_module(script)
+    continuous = script == "ppo_continuous"
+    env_id = "LunarLanderContinuous-v3" if continuous else "LunarLander-v3"
+    torch.manual_seed(0)
+    actors = [mlp(8, [64, 64], 2 if continuous else 4, out_gain=1.0) for _ in range(3)]
+    pack = SeedPack(actors)
+    stds = [np.full(2, 0.3 * (k + 1), np.float32) for k in range(3)]
+    rollouts, next_obs = {}, {}
+    for kind in ("pack", "own"):
+        envs = [NormalizeObservation(SameStepEnvs(env_id, 2, continuous=continuous)) for _ in range(3)]
+        obs = [e.reset(seed=10 * k) for k, e in enumerate(envs)]
+        rngs = [np.random.default_rng(k) for k in range(3)]
+        if kind == "pack":
+            pack_envs, policy = PackEnvs(envs), pack_policy(pack.stacked, 3)
+            std = (np.concatenate([np.broadcast_to(x, (2, 2)) for x in stds]),) if continuous else ()
+            made = module.collect_rollout(pack_envs, policy, *std, PackRNG(rngs, 2), np.concatenate(obs), 300)
+            rollouts[kind], next_obs[kind] = zip(*pack_envs.split(*made))
+        else:
+            made = [module.collect_rollout(e, NumpyMLP(a), *((stds[k],) if continuous else ()), rngs[k], obs[k], 300)
+                    for k, (e, a) in enumerate(zip(envs, actors))]
+            rollouts[kind], next_obs[kind] = zip(*made)
+    for pack_rollout, own, pack_next, own_next in zip(rollouts["pack"], rollouts["own"], next_obs["pack"], next_obs["own"]):
+        assert own["episodes"] and pack_rollout["episodes"] == own["episodes"] and np.array_equal(pack_next, own_next)
+        for key, value in own.items():
+            if key != "episodes":
+                assert pack_rollout[key].flags.c_contiguous and np.array_equal(pack_rollout[key], value), key
+    assert len({len(own["episodes"]) for own in rollouts["own"]}) > 1  # the seeds' episodes end apart
+
+
 def test_stacked_network_computes_each_seeds_own_function_and_gradient():
     torch.manual_seed(0)
     nets = [mlp(3, [5, 5], 2, out_gain=1.0) for _ in range(3)]
