@@ -46,7 +46,7 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, probe_wandb, teacher_progress_line, write_summary
+from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, probe_wandb, snapshot_line, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP, flatten_parameters
 from common.sb3_import import import_td3
 from common.outputs import write_json
@@ -352,9 +352,7 @@ def main(args: Args):
                                           snapshot_test_env_steps=snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
                 snapshot_test_steps += meta["cost"]["test_env_steps"]
                 writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
-                print(f"snapshot at step {global_step} saved to {snapshots[global_step]}: test mean raw return "
-                      f"{meta['evaluation']['mean_return']:.1f}, solved rate {meta['evaluation']['solved_rate']}, "
-                      f"cost {meta['cost']['env_steps']:,} env steps", flush=True)
+                print(snapshot_line(global_step, snapshots[global_step], meta), flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
                 print(teacher_progress_line(global_step, args.total_timesteps, start_time, episode_log, best), flush=True)

@@ -141,6 +141,12 @@ def teacher_progress_line(global_step: int, total: int, start_time: float, episo
             f"{len(episode_log.returns):>5} | mean raw return (last 100) {recent} | best validation {validation}")
 
 
+def snapshot_line(step: int, path: str, meta: dict) -> str:
+    """A teacher script's line for a snapshot it saved (--snapshot-steps): where, its test and its cost so far."""
+    return (f"snapshot at step {step} saved to {path}: test mean raw return {meta['evaluation']['mean_return']:.1f}, solved rate "
+            f"{meta['evaluation']['solved_rate']}, cost {meta['cost']['env_steps']:,} env steps")
+
+
 def read_updates(run_dir: str) -> dict:
     """{name: (global steps, values)} from a run's updates.csv ({} if it has none)."""
     path = os.path.join(run_dir, UPDATE_FILE)
