@@ -155,7 +155,7 @@ class Agent(nn.Module):
         return log_prob, entropy
 
 
-def collect_rollout(envs, policy: NumpyMLP, std: np.ndarray, rng, next_obs: np.ndarray, num_steps: int):
+def collect_rollout(envs, policy, std: np.ndarray, rng, next_obs: np.ndarray, num_steps: int):
     """Step the envs num_steps times, sampling actions from the Gaussian of mean policy(obs) (the actor, in numpy) and std.
 
     Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
@@ -287,7 +287,7 @@ def main(args: Args):
     # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
     next_obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
     pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
-    acting = pack_policy(pack.stacked.actor, len(runs))
+    pack_actor = pack_policy(pack.stacked.actor, len(runs))
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
@@ -298,10 +298,10 @@ def main(args: Args):
 
             batches = []
             std = np.concatenate([np.broadcast_to(run.agent.log_std.detach().exp().numpy(), (args.num_envs, act_dim)) for run in runs])
-            rollouts, next_obs = collect_rollout(pack_envs, acting, std, pack_rng, next_obs, args.num_steps)  # every seed's
-            for run, (rollout, run.next_obs) in zip(runs, pack_envs.split(rollouts, next_obs)):  # each seed's advantages, as alone
+            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, std, pack_rng, next_obs, args.num_steps)  # every seed's
+            for run, (rollout, seed_next_obs) in zip(runs, pack_envs.split(pack_rollout, next_obs)):  # each seed's advantages, as alone
                 run.stats = {}  # this update's scalars of the seed, logged with its losses
-                values, next_values = next_state_values(run.agent, rollout, run.next_obs)
+                values, next_values = next_state_values(run.agent, rollout, seed_next_obs)
                 rewards = rollout["rewards"] * args.reward_scale
                 run.check_finite("reward from the env", rewards, global_step)
                 dones = rollout["terminated"] | rollout["truncated"]
