@@ -309,10 +309,12 @@ def test_the_largest_seed_runs(tmp_path):
 
 @pytest.mark.parametrize("command, message", [
     ("python ppo_baseline.py \"", "No closing quotation"),
-    ("python /elsewhere/script.py", "must start with a script of this repo"),
-    (f"python {ROOT}/../elsewhere.py", "must start with a script of this repo"),
+    ("python {elsewhere}", "must start with a script of this repo"),  # a script that exists, outside the repo
+    ("python {relative}", "must start with a script of this repo"),  # the same, named from the repo: ../../tmp/...
 ])
 def test_the_launcher_refuses_a_command_it_cannot_run_in_one_line(tmp_path, command, message, capsys):
+    (tmp_path / "script.py").write_text("print('ran')\n")
+    command = command.format(elsewhere=tmp_path / "script.py", relative=os.path.relpath(tmp_path / "script.py", ROOT))
     code, err = run_in_process(launch, ["--command", command, "--runs-dir", str(tmp_path / "runs")], capsys)
     assert code == 2 and err.startswith("error:") and err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "runs").exists()
