@@ -372,8 +372,7 @@ def main(args: Args):
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             batches = []
-            # each seed's rollout and advantages, as in a run of its own (not one pack rollout: seeds sit out, each its own guide horizon)
-            for run in runs:
+            for run in runs:  # each seed's rollout and advantages, as alone (no pack rollout: seeds sit out, each its own guide horizon)
                 if run.stopped_at is not None:  # its budget is spent: it sits out (its last batch only fills the list)
                     batches.append(run.batch)
                     continue
