@@ -3,7 +3,8 @@
 On the student's own rollout states the loss gains kick_coef * H(pi_teacher(.|s), pi_student(.|s)), the cross-entropy
 from the teacher's policy to the student's. The teacher is the same file PRM reads: a frozen DQN, whose policy here is
 Boltzmann, softmax(Q / temperature) (temperature 0: its greedy action, one-hot). kick_coef decays linearly to 0 over
-the first --kick-decay-fraction of training, so the student is free to pass its teacher afterwards. With
+the first --kick-decay-fraction of training, so the student is free to pass its teacher afterwards; or, with
+--kick-schedule qdagger, as the student nears its teacher's return (QDagger, Agarwal et al. 2022). With
 --kick-coef 0 the run is ppo_baseline.py's exactly.
 
 The PPO settings are the baseline's: the paper's PPO_CONFIG = Stable-Baselines3's PPO defaults, and SB3's defaults
@@ -33,7 +34,7 @@ from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
                           progress_line, result_line, run_seeds, start_runs)
-from common.teacher import find_teacher, load_teacher
+from common.teacher import find_teacher, load_teacher, score_range
 
 
 @dataclass
@@ -125,7 +126,11 @@ class Args:
     kick_coef: float = 1.0
     """initial weight of the distillation loss H(pi_teacher, pi_student); 0 = ppo_baseline.py exactly"""
     kick_decay_fraction: float = 0.5
-    """fraction of training over which kick_coef decays linearly to 0 (then the loss is pure PPO)"""
+    """fraction of training over which kick_coef decays linearly to 0 (then the loss is pure PPO); linear schedule only"""
+    kick_schedule: Literal["linear", "qdagger"] = "linear"
+    """linear: decay over --kick-decay-fraction; qdagger: kick_coef * max(1 - p, 0) at each update, p the seed's mean raw return
+    of its last 10 training episodes normalised from a random policy's (results/random_baselines.json) to the teacher's test
+    return (QDagger's rule; kick_coef until 10 episodes)"""
     teacher_temperature: float = 0.05
     """temperature of the teacher's Boltzmann policy; 0 = its greedy action, one-hot. 0.05: the shipped teacher's Q-values
     separate its best two actions by only ~0.08 (median); at 0.05 its sampled policy still scores within 10% of its
@@ -272,6 +277,15 @@ def kick_coefficient(initial: float, decay_fraction: float, progress: float) -> 
     return initial * max(0.0, 1.0 - progress / decay_fraction) if decay_fraction > 0 else 0.0
 
 
+def qdagger_coefficient(initial: float, recent_returns: list, random_return: float, teacher_return: float) -> float:
+    """QDagger's weight: initial * max(1 - p, 0), p the mean of recent_returns normalised from random (0) to teacher (1);
+    initial until there are 10 returns."""
+    if len(recent_returns) < 10:
+        return initial
+    progress = (np.mean(recent_returns[-10:]) - random_return) / (teacher_return - random_return)
+    return initial * max(1.0 - float(progress), 0.0)
+
+
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "reward_scale", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate",
                                 "adam_eps", "clip_coef", "max_grad_norm", "target_kl", "hidden_size", "eval_episodes"),
@@ -295,7 +309,8 @@ def main(args: Args):
     envs = [NormalizeObservation(seed_envs) for seed_envs in envs] if args.norm_obs else envs  # an env transform
     obs_dim, n_actions = envs[0].obs_dim, int(envs[0].single_action_space.n)
     args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
-    teacher, _ = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
+    teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
+    scores = score_range(teacher_meta, args.env_id) if args.kick_schedule == "qdagger" else None
     runs = start_runs(args, seeds, envs)  # per seed: its envs, folder, logs, evaluator, RNGs
     if args.capture_video:
         runs[0].envs.record_video(os.path.join(runs[0].run_dir, "videos"))
@@ -349,7 +364,8 @@ def main(args: Args):
                 run.stats["kick/teacher_agreement"] = (b_actions == b_teacher_q.argmax(-1)).float().mean().item()
                 run.stats["losses/explained_variance"] = explained_variance(values, returns)
             global_step += batch_size
-            kick_coef = kick_coefficient(args.kick_coef, args.kick_decay_fraction, (iteration - 1) / num_iterations)
+            kick_coefs = [kick_coefficient(args.kick_coef, args.kick_decay_fraction, (iteration - 1) / num_iterations) if scores is None
+                          else qdagger_coefficient(args.kick_coef, run.episode_log.returns, *scores) for run in runs]  # a seed's each
 
             record, active = UpdateRecord(), range(len(runs))  # active: the seeds whose epochs go on (see --target-kl)
             for epoch in range(args.update_epochs):
@@ -378,9 +394,10 @@ def main(args: Args):
                         v_loss = ((newvalue - mb.returns) ** 2).mean(-1)
                     terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy.mean(-1))  # logged as losses/{name}
                     loss = terms["policy_loss"] - args.ent_coef * terms["entropy"] + args.vf_coef * terms["value_loss"]
-                    if kick_coef > 0:  # once decayed, the loss (and its cost) is the baseline's
+                    if max(kick_coefs) > 0:  # once decayed, the loss (and its cost) is the baseline's
                         terms["distill_loss"] = distillation_loss(mb.teacher_probs, log_probs)
-                        loss = loss + kick_coef * terms["distill_loss"]
+                        coef = kick_coefs[stack.seeds[0]] if stack.rows[0] is None else torch.tensor(kick_coefs)  # per seed
+                        loss = loss + coef * terms["distill_loss"]
 
                     optimizer.zero_grad()
                     loss.sum().backward()  # the seeds share no weight: each gets the gradient of its own loss
@@ -402,7 +419,7 @@ def main(args: Args):
                 if "distill_loss" in mean_terms:
                     run.stats["kick/distill_loss"] = mean_terms.pop("distill_loss")
                 run.log_scalars(global_step, {
-                    "charts/learning_rate": optimizer.lr, "kick/coef": kick_coef,
+                    "charts/learning_rate": optimizer.lr, "kick/coef": kick_coefs[s],
                     **{f"losses/{name}": value for name, value in mean_terms.items()},
                     "losses/approx_kl": approx_kl(logratio),
                     "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),

@@ -24,6 +24,23 @@ def default_teacher(env_id: str) -> str:
 
 
 DEFAULT_TEACHER = default_teacher("LunarLander-v3")  # the paper's teacher
+RANDOM_BASELINES = os.path.join(os.path.dirname(TEACHERS_DIR), "results", "random_baselines.json")  # python -m experiments.baselines
+
+
+def score_range(meta: dict, env_id: str) -> tuple:
+    """(random policy's mean return, the teacher's test mean return): the 0 and 1 of a return normalised to the teacher;
+    UserError in one line if either is missing or the teacher is no better than random."""
+    import json
+
+    with open(RANDOM_BASELINES) as f:
+        random_return = json.load(f)["tasks"].get(env_id, {}).get("mean")
+    teacher_return = meta.get("evaluation", {}).get("mean_return")
+    if random_return is None or teacher_return is None:
+        raise UserError(f"no {'random' if random_return is None else 'teacher test'} return for {env_id} to normalise by "
+                        f"({'python -m experiments.baselines' if random_return is None else 'train_teacher.py --evaluate'} records it)")
+    if teacher_return <= random_return:
+        raise UserError(f"the teacher's test return {teacher_return:.1f} is no better than random's {random_return:.1f} on {env_id}")
+    return float(random_return), float(teacher_return)
 REQUIRED_META = {**NETWORK_META, "total_timesteps": int, "seed": int}
 
 

@@ -12,9 +12,11 @@ import ppo_hurl
 import ppo_jsrl
 import ppo_kickstart
 from common.checkpoint import load_checkpoint
+from common.cli import UserError
 from common.env import SameStepEnvs
 from common.evaluate import read_evaluations
 from common.metrics import read_episodes
+from common.teacher import load_teacher, save_teacher, score_range
 from tests.helpers import CounterEnv, script_modules, short_run, tiny_teacher  # noqa: F401  (CounterEnv registers Counter-v0)
 
 # ------------------------------------------------------------------ kickstarting
@@ -62,6 +64,41 @@ def test_kickstarting_moves_the_student_towards_the_teacher(tmp_path):
     assert agreement[5.0][-1] > agreement[0.0][-1] + 0.2  # then the student comes to act as its teacher
     assert [round(e.value, 6) for e in scalars.Scalars("kick/coef")] == [5.0, 3.75, 2.5, 1.25]
     assert len(scalars.Scalars("kick/distill_loss")) == 4
+
+
+def test_qdagger_weight_by_hand():
+    # returns normalised from random (-200 -> 0) to teacher (200 -> 1): a mean of 0 is halfway, so half the weight is left
+    assert ppo_kickstart.qdagger_coefficient(2.0, [0.0] * 10, -200.0, 200.0) == pytest.approx(1.0)
+    assert ppo_kickstart.qdagger_coefficient(2.0, [0.0] * 9, -200.0, 200.0) == 2.0  # fewer than 10 episodes: the full weight
+    assert ppo_kickstart.qdagger_coefficient(2.0, [-500.0] * 5 + [250.0] * 10, -200.0, 200.0) == 0.0  # past the teacher: none
+    assert ppo_kickstart.qdagger_coefficient(2.0, [-300.0] * 10, -200.0, 200.0) == pytest.approx(2.5)  # below random: more
+    # MountainCar's returns are all negative: the normalisation is what keeps the weight in range
+    assert ppo_kickstart.qdagger_coefficient(1.0, [-150.0] * 10, -200.0, -100.0) == pytest.approx(0.5)
+
+
+def test_qdagger_weight_follows_each_seeds_own_returns_in_a_pack(tmp_path):
+    teacher = tmp_path / "teacher.pt"
+    q = tiny_teacher(teacher)
+    save_teacher(str(teacher), q, dict(load_teacher(str(teacher))[1], evaluation=dict(mean_return=0.0)), replace=True)
+    random_return = score_range(dict(evaluation=dict(mean_return=0.0)), "LunarLander-v3")[0]
+    run_dirs = ppo_kickstart.main(short_run(ppo_kickstart.Args, tmp_path, "q{seed}", seeds=(3, 4), teacher=str(teacher),
+                                            kick_schedule="qdagger", total_timesteps=2048, eval_interval=0))
+    weights = []
+    for run_dir in run_dirs:
+        episodes, updates = read_episodes(run_dir), np.genfromtxt(os.path.join(run_dir, "updates.csv"), delimiter=",", names=True,
+                                                                  dtype=None, encoding=None)
+        logged = [float(u["value"]) for u in updates if u["name"] == "kick/coef"]
+        for update, step in enumerate(range(512, 2049, 512)):  # each update's weight from the returns of the episodes before it
+            recent = list(episodes["return"][episodes["global_step"] <= step])
+            assert logged[update] == pytest.approx(ppo_kickstart.qdagger_coefficient(1.0, recent, random_return, 0.0), rel=1e-5)
+        weights.append(logged)
+    assert weights[0][-1] != weights[1][-1] and min(weights[0][-1], weights[1][-1]) < 1.0  # each seed its own, and it moved
+
+
+def test_qdagger_refuses_a_teacher_without_a_test_return_in_one_line(tmp_path):
+    tiny_teacher(tmp_path / "teacher.pt")  # no evaluation in its meta
+    with pytest.raises(UserError, match="no teacher test return for LunarLander-v3"):
+        ppo_kickstart.main(short_run(ppo_kickstart.Args, tmp_path, "q", teacher=str(tmp_path / "teacher.pt"), kick_schedule="qdagger"))
 
 
 # ------------------------------------------------------------------ JSRL
