@@ -39,7 +39,8 @@ SQLITE = "sqlite:///"
 @dataclass
 class Args:
     method: str = "prm"
-    """the method to tune: ppo, prm, kickstart or jsrl (its script and flags as the suites run it, experiments/suites.py)"""
+    """the method to tune: ppo, prm, pbrs, kickstart, qdagger, jsrl or hurl (its script and flags as the suites run it, and its
+    space, experiments/suites.py TUNING_SPACES)"""
     n_trials: int = 20
     """trials of the study in all: a rerun adds trials until the storage holds this many"""
     seeds: tuple[int, ...] = TUNING_SEEDS
@@ -383,7 +384,8 @@ def summarize(args: Args, plan: dict) -> dict:
 def main(args: Args) -> dict:
     from common.outputs import writable_dir
 
-    plan = dict(method=args.method, env_id=args.env_id, steps=args.total_timesteps, seeds=list(args.seeds), extra=args.extra)
+    plan = dict(method=args.method, env_id=args.env_id, steps=args.total_timesteps, seeds=list(args.seeds), extra=args.extra,
+                space={flag: list(bounds) for flag, bounds in SPACES[args.method].items()})  # a study resumes only over its own space
     path = args.storage[len(SQLITE):]
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     lock = lock_storage(path)

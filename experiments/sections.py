@@ -6,7 +6,7 @@ import numpy as np
 
 from experiments.plots import plot_curves, plot_student_alone
 from experiments.stats import iqm_with_ci
-from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, task_threshold
+from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, shipped_teacher, task_threshold
 from experiments.tables import fmt_mean_std, fmt_rate, fmt_solve, per_seed, table
 
 
@@ -59,6 +59,21 @@ def teachers(ctx) -> list:
             *table(["task", "solved at", "teacher", "teacher's test return", "solved rate", "teacher's env steps", "made by"], rows)]
 
 
+def teacher_rows(ctx, cells: list, width: int) -> list:
+    """A row for each teacher the cells use, unranked and compared with nothing: its own greedy test (its 100 held-out
+    episodes, not the students' evaluation seeds), its solved rate and its env steps."""
+    rows = []
+    for path in sorted({c.teacher_file for c in cells if c.teacher_file}):
+        t = ctx.teachers[path]
+        row = ["–", f"the teacher, acting alone (`{path}`)",
+               f"{t['mean']:.1f} ± {t['std']:.1f} (its test; solved {fmt_rate(t['solved_rate'])})"]
+        rows.append(row + ["–"] * (width - len(row) - 1) + [f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"])
+        if path == shipped_teacher(cells[0].task):  # what README's blocks quote beside the students
+            ctx.values[f"{cells[0].task.name}:teacher:test"] = f"{t['mean']:.1f} ± {t['std']:.1f}"
+            ctx.values[f"{cells[0].task.name}:teacher:cost"] = f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"
+    return rows
+
+
 def ranking(ctx) -> list:
     """Per task, the suite's methods ranked on the student alone's deterministic final return, the sampled one beside it,
     each against PPO and against PRM."""
@@ -67,7 +82,8 @@ def ranking(ctx) -> list:
              "sampled. Env steps to solve: the first evaluation at which the deterministic final return reaches the task's threshold "
              "(JSRL's counts the env steps it had spent, its curriculum's evaluations too, as its budget does). "
              "Training return: the last 100 training episodes' raw return (JSRL's partly acted by its guide, †). Env steps in all: "
-             "the student's, the teacher's cost and JSRL's evaluations of its combined policy."]
+             "the student's, the teacher's cost and JSRL's evaluations of its combined policy. The teacher's own row is its greedy test "
+             "on its own held-out episodes, beside the students, never ranked."]
     for task in SUITE_TASKS[ctx.args.suite]:
         cells = [c for c in ctx.base(task) if np.isfinite(ctx.finals(c)).all()]  # an SB3 run has no student-alone evaluation
         if not cells:
@@ -91,6 +107,7 @@ def ranking(ctx) -> list:
             for other, name in ((ppo, "ppo"), (prm, "prm")):
                 if other is not None and cell not in (other, ppo if name == "prm" else None):
                     ctx.values[f"{task.name}:{cell.key}:vs:{name}"] = ctx.compare(cell, other)
+        rows += teacher_rows(ctx, cells, 11)
         threshold = task_threshold(task, ctx.args)
         lines += ["", f"### {task.name}", "", f"{task.why}; solved at {threshold:g}.", "",
                   *table(["rank", "method", "final return, deterministic", "sampled", "env steps to solve", "IQM [95% CI]",

@@ -34,11 +34,12 @@ METHODS = {
     "kickstart": Method("Kickstarting (distillation)", ("ppo_kickstart.py",), True),
     "jsrl": Method("JSRL (guide, curriculum)", ("ppo_jsrl.py",), True, teacher_acts=True),
     "hurl": Method("HuRL, h(s) = max_a Q(s,a)", ("ppo_hurl.py",), True),
+    "qdagger": Method("Kickstarting, QDagger's schedule", ("ppo_kickstart.py", "--kick-schedule", "qdagger"), True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
 DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
-          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "sb3-ppo": "tab:gray"}
+          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
@@ -103,8 +104,12 @@ CONTROLS = {"ppo__reward-scale2": ("ppo", ("--reward-scale", "2"), 1.0, "PPO, re
 TUNING_SPACES = {
     "ppo": {"learning-rate": ("log", 1e-5, 1e-3), "ent-coef": ("log", 1e-4, 0.1)},
     "prm": {"alpha": ("log", 0.01, 10.0)},
+    "pbrs": {"alpha": ("log", 0.01, 10.0)},
     "kickstart": {"kick-coef": ("log", 0.1, 10.0), "kick-decay-fraction": ("float", 0.1, 1.0), "teacher-temperature": ("log", 0.005, 0.5)},
-    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20)},
+    "qdagger": {"kick-coef": ("log", 0.1, 10.0), "teacher-temperature": ("log", 0.005, 0.5)},
+    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20), "guide-steps": ("int", 50, 1000),
+             "jsrl-eval-episodes": ("int", 2, 20)},
+    "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
 }
 TUNING_SEEDS = (11, 12, 13)
 # The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)

@@ -103,7 +103,7 @@ def test_the_objective_is_the_mean_over_seeds_of_pooled_finals_of_the_determinis
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["--method", "sac"], "unknown method 'sac'; tune.py searches ppo, prm, kickstart, jsrl"),
+    (["--method", "sac"], "unknown method 'sac'; tune.py searches ppo, prm, pbrs, kickstart, qdagger, jsrl, hurl"),
     (["--n-trials", "0"], "--n-trials must be > 0"),
     (["--seeds", "1", "1"], "--seeds must be distinct and not empty"),
     (["--seeds"], "seeds"),
@@ -153,6 +153,13 @@ def test_a_storage_in_use_and_a_study_made_otherwise_are_refused(tmp_path, capsy
                                       "--runs-dir", str(tmp_path / "runs")], capsys)
     assert code == 2 and "study mine in" in err and "seeds [1, 2] (now [1])" in err and "give another --study-name" in err, err
     assert len(optuna.load_study(study_name="mine", storage=f"sqlite:///{db}").trials) == 0
+    # the same settings over another search space: its trials are not this space's, so it is not resumed
+    other = optuna.create_study(storage=f"sqlite:///{db}", study_name="narrow", direction="maximize")
+    other.set_user_attr("plan", dict(method="prm", env_id="LunarLander-v3", steps=512, seeds=[1], extra=extra,
+                                     space={"alpha": ["log", 0.1, 1.0]}))
+    code, err = run_in_process(tune, ["--storage", f"sqlite:///{db}", "--study-name", "narrow", "--seeds", "1", "--n-trials", "1", *TINY,
+                                      "--runs-dir", str(tmp_path / "runs")], capsys)
+    assert code == 2 and "space {'alpha': ['log', 0.1, 1.0]} (now {'alpha': ['log', 0.01, 10.0]})" in err, err
 
 
 # ------------------------------------------------------------------ the local loop on fake runs: pruning, failure, stop, resume
