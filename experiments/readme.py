@@ -1,7 +1,8 @@
-"""README's study blocks, generated: each block between <!-- results:NAME --> and <!-- /results:NAME --> is the template
-experiments/readme/NAME.md with its {{placeholders}} filled from results/NAME/values.json, which the study's report wrote
-from its runs, or from results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number).
-A template holds no number of its own.
+"""README's study blocks, and results/README.md's (the studies README, a front door, has no room for), generated: each
+block between <!-- results:NAME --> and <!-- /results:NAME --> is the template experiments/readme/NAME.md with its
+{{placeholders}} filled from results/NAME/values.json, which the study's report wrote from its runs, or from
+results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number). A template holds no
+number of its own.
 
     python -m experiments.readme           # rewrite every block from the committed values
     python -m experiments.readme --check   # exit 1, naming the block, if README differs from what the data give
@@ -59,9 +60,25 @@ def rewritten(text: str) -> str:
     return BLOCK.sub(lambda m: m.group(1) + render(m.group(2)) + m.group(4), text)
 
 
-def blocks(text: str) -> list:
-    """The names of README's blocks in order; UserError for a marker that opens a block it does not close, closes one it did
-    not open, or a block given twice: the check must never pass over a README whose markers are broken."""
+def documents() -> list:
+    """The files holding blocks: README, the front door, and results/README.md, where the studies README has no room for go."""
+    extra = os.path.join(ROOT, "results", "README.md")
+    return [README] + ([extra] if os.path.exists(extra) else [])
+
+
+def read_documents() -> dict:
+    """{path: text} of every document, their blocks checked together (UserError as blocks says)."""
+    texts = {}
+    for path in documents():
+        with open(path) as f:
+            texts[path] = f.read()
+    blocks(texts)
+    return texts
+
+
+def marked(text: str) -> list:
+    """The names of a text's blocks in order; UserError for a marker that opens a block it does not close, closes one it did
+    not open, or does not stand alone on its line: the check must never pass over a file whose markers are broken."""
     names, open_name = [], None
     for closing, name in MARKER.findall(text):
         if not closing and open_name is None:
@@ -74,26 +91,30 @@ def blocks(text: str) -> list:
                             + (f" (block {open_name} is still open)" if open_name else " (no block of that name is open)"))
     if open_name is not None:
         raise UserError(f"README's block {open_name} has no end marker <!-- /results:{open_name} -->")
+    if [m.group(2) for m in BLOCK.finditer(text)] != names:  # a marker not alone on its line
+        raise UserError("README's block markers must each stand alone on a line: <!-- results:NAME --> and <!-- /results:NAME -->")
+    return names
+
+
+def blocks(texts) -> list:
+    """The names of the documents' blocks (a text, or {path: text}); UserError for broken markers, a block given twice
+    (in one file or across both), a template with no block or a block with no template."""
+    names = [name for text in ([texts] if isinstance(texts, str) else texts.values()) for name in marked(text)]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise UserError(f"README has the block(s) {', '.join(twice)} twice")
     templates = sorted(os.path.splitext(f)[0] for f in os.listdir(TEMPLATES) if f.endswith(".md"))
     missing, unknown = [t for t in templates if t not in names], [n for n in names if n not in templates]
     if missing:
-        raise UserError(f"README lacks the block(s) {', '.join(missing)} (experiments/readme/ has their templates)")
+        raise UserError(f"README lacks the block(s) {', '.join(missing)} (experiments/readme/ has their templates; a block goes in "
+                        "README.md or results/README.md)")
     if unknown:
         raise UserError(f"README has block(s) with no template in experiments/readme/: {', '.join(unknown)}")
-    if [m.group(2) for m in BLOCK.finditer(text)] != names:  # a marker not alone on its line
-        raise UserError("README's block markers must each stand alone on a line: <!-- results:NAME --> and <!-- /results:NAME -->")
     return names
 
 
 def update(args=None):
-    """Rewrite README's blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
-    with open(README) as f:
-        text = f.read()
-    blocks(text)
-
+    """Rewrite the documents' blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     def one(match):
         name = match.group(2)
         if args is not None and os.path.abspath(args.out_dir) != os.path.join(ROOT, "results", name):  # a report elsewhere: not README's
@@ -105,17 +126,16 @@ def update(args=None):
         except UserError:
             return match.group(0)
 
-    new = BLOCK.sub(one, text)
-    if new != text:
-        write_file(README, new, replace=True)  # README's blocks regenerated from the committed values: its own artefact
+    for path, text in read_documents().items():
+        new = BLOCK.sub(one, text)
+        if new != text:
+            write_file(path, new, replace=True)  # blocks regenerated from the committed values: the document's own artefact
 
 
 def differing() -> list:
-    """The names of the blocks README shows otherwise than the committed data give them (UserError for broken markers)."""
-    with open(README) as f:
-        text = f.read()
-    blocks(text)
-    return [m.group(2) for m in BLOCK.finditer(text) if m.group(3) != render(m.group(2))]
+    """The names of the blocks README or results/README.md shows otherwise than the committed data give them (UserError for
+    broken markers)."""
+    return [m.group(2) for text in read_documents().values() for m in BLOCK.finditer(text) if m.group(3) != render(m.group(2))]
 
 
 @dataclass
@@ -133,11 +153,10 @@ def main(args: Args):
             raise SystemExit(1)
         print("README's blocks are as the committed values give them")
         return
-    with open(README) as f:
-        text = f.read()
-    blocks(text)
-    new = rewritten(text)  # every block first: a block that fails leaves README as it was
-    write_file(README, new, replace=True)
+    texts = read_documents()
+    new = {path: rewritten(text) for path, text in texts.items()}  # every block first: a block that fails leaves them as they were
+    for path, text in new.items():
+        write_file(path, text, replace=True)
 
 
 if __name__ == "__main__":

@@ -14,8 +14,9 @@ TINY_PPO = ["--total-timesteps", "256", "--num-steps", "128", "--update-epochs",
 
 
 def readme_commands() -> list:
-    """Every `python ...` command in README: lines of its code blocks and inline code, split at && and # comments."""
-    text = open(os.path.join(ROOT, "README.md")).read()
+    """Every `python ...` command in README and results/README.md: lines of their code blocks and inline code, split at && and
+    # comments."""
+    text = "\n".join(open(os.path.join(ROOT, name)).read() for name in ("README.md", os.path.join("results", "README.md")))
     pieces = []
     for block in re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.S):
         pieces += block.splitlines()
