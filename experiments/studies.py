@@ -318,6 +318,7 @@ def residual(ctx) -> list:
 def load_tuned(args) -> dict:
     """Each method's best trial from its tune.py summary in the report's folder: method -> {flag: value}."""
     from common.cli import UserError
+    from experiments.suites import TUNING_SPACES
 
     tuned, budgets = {}, {}
     for method in args.methods:
@@ -328,6 +329,10 @@ def load_tuned(args) -> dict:
             summary = json.load(f)
         if not summary.get("best"):
             raise UserError(f"{path} has no finished trial")
+        searched = {flag for trial in summary["trials"] for flag in trial.get("params", {})}
+        if searched != set(TUNING_SPACES[method]):  # the study searched another space than the method's today
+            raise UserError(f"{path} searched {', '.join(sorted(searched))}, not today's space of {method} "
+                            f"({', '.join(TUNING_SPACES[method])}): rerun its study, python tune.py --method {method} --out {path}")
         tuned[method] = summary["best"]["params"]
         plan = summary.get("plan", {})
         budgets[method] = (len(summary["trials"]), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))

@@ -107,8 +107,7 @@ TUNING_SPACES = {
     "pbrs": {"alpha": ("log", 0.01, 10.0)},
     "kickstart": {"kick-coef": ("log", 0.1, 10.0), "kick-decay-fraction": ("float", 0.1, 1.0), "teacher-temperature": ("log", 0.005, 0.5)},
     "qdagger": {"kick-coef": ("log", 0.1, 10.0), "teacher-temperature": ("log", 0.005, 0.5)},
-    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20), "guide-steps": ("int", 50, 1000),
-             "jsrl-eval-episodes": ("int", 2, 20)},
+    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20)},
     "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
 }
 TUNING_SEEDS = (11, 12, 13)

@@ -49,7 +49,8 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
             "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
-        (tmp_path / f"{method}.json").write_text(json.dumps({"best": {"params": params, "value": 1.0}, "trials": [{}], "plan": plan}))
+        (tmp_path / f"{method}.json").write_text(json.dumps({"best": {"params": params, "value": 1.0}, "trials": [{"params": params}],
+                                                             "plan": plan}))
     monkeypatch.setitem(suites.SUITE_OUT, "tuning", str(tmp_path))  # the suite reads tune.py's summaries from its own folder
     args = cli.parse_args(reproduce.Args, ["--suite", "tuning", "--out-dir", str(tmp_path), "--report-only"])
     reproduce.check_args(args)
@@ -59,7 +60,12 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
         plan = dict(method=method, env_id="LunarLander-v3", steps=200_000, seeds=[7], extra=[])
         assert cell.command(7) == tune.trial_command(plan, best[method], [7]) and cell.label.endswith(", tuned")
     assert cells[3].alpha == 2.5 and "--kick-coef" in cells[4].command(7)
-    (tmp_path / "jsrl.json").write_text(json.dumps({"best": {"params": best["jsrl"]}, "trials": [{}, {}], "plan": plan}))
+    narrower = {"best": {"params": {"jsrl-tolerance": 0.1}}, "trials": [{"params": {"jsrl-tolerance": 0.1}}], "plan": plan}
+    (tmp_path / "jsrl.json").write_text(json.dumps(narrower))  # a study of another space than today's is not today's tuned config
+    with pytest.raises(cli.UserError, match="jsrl.json searched jsrl-tolerance, not today's space of jsrl"):
+        studies.load_tuned(args)
+    (tmp_path / "jsrl.json").write_text(json.dumps({"best": {"params": best["jsrl"]}, "trials": [{"params": best["jsrl"]}] * 2,
+                                                    "plan": plan}))
     with pytest.raises(cli.UserError, match="differ in trials, seeds, steps or task: prm: 1 trials.*jsrl: 2 trials"):
         studies.load_tuned(args)
     os.remove(tmp_path / "jsrl.json")
