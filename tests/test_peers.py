@@ -1,14 +1,18 @@
 """The teacher-guided peers of PRM: kickstarting and JSRL, checked by hand, and the student-only evaluation."""
 
+import json
 import math
+import os
 
 import numpy as np
 import pytest
 import torch
 
 import ppo_baseline
+import ppo_bc
 import ppo_jsrl
 import ppo_kickstart
+from common.checkpoint import load_checkpoint
 from common.env import SameStepEnvs
 from common.evaluate import read_evaluations
 from common.metrics import read_episodes
@@ -154,14 +158,19 @@ def test_default_guide_steps_are_the_teachers_mean_test_episode_length():
 # ------------------------------------------------------------------ equivalences
 
 
-@pytest.mark.parametrize("script, overrides", [(ppo_kickstart, dict(kick_coef=0.0)), (ppo_jsrl, dict(guide_steps=0))])
+@pytest.mark.parametrize("script, overrides", [(ppo_kickstart, dict(kick_coef=0.0)), (ppo_jsrl, dict(guide_steps=0)),
+                                              (ppo_bc, dict(bc_episodes=0))])
 def test_the_method_switched_off_is_the_baseline_run_for_run(tmp_path, script, overrides):
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
-    baseline = read_episodes(ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "baseline", seed=3))[0])
-    method = read_episodes(script.main(short_run(script.Args, tmp_path, "method", seed=3, teacher=str(teacher), **overrides))[0])
+    baseline_dir = ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "baseline", seed=3, save_model=True))[0]
+    method_dir = script.main(short_run(script.Args, tmp_path, "method", seed=3, teacher=str(teacher), save_model=True, **overrides))[0]
+    baseline, method = read_episodes(baseline_dir), read_episodes(method_dir)
     assert len(baseline["return"]) > 5
     assert np.array_equal(baseline["return"], method["return"]) and np.array_equal(baseline["global_step"], method["global_step"])
+    # the returns can hide a small difference in the update; the actor's last weights cannot
+    weights = [load_checkpoint(os.path.join(d, "agent.pt"), "agent")["state_dict"] for d in (baseline_dir, method_dir)]
+    assert weights[0].keys() == weights[1].keys() and all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
 @pytest.mark.parametrize("script", script_modules(), ids=lambda m: m.__name__)
@@ -169,10 +178,12 @@ def test_evaluation_leaves_training_unchanged(tmp_path, script):
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
     fields = script.Args.__dataclass_fields__
-    extra = {**(dict(teacher=str(teacher)) if "teacher" in fields else {}), **(dict(guide_steps=40) if "guide_steps" in fields else {})}
+    extra = {**(dict(teacher=str(teacher)) if "teacher" in fields else {}), **(dict(guide_steps=40) if "guide_steps" in fields else {}),
+             **(dict(bc_episodes=2, bc_epochs=2) if "bc_episodes" in fields else {})}
     off = script.main(short_run(script.Args, tmp_path, "off", seed=5, eval_interval=0, **extra))[0]
     on = script.main(short_run(script.Args, tmp_path, "on", seed=5, eval_interval=512, eval_episodes=2, **extra))[0]
     assert np.array_equal(read_episodes(off)["return"], read_episodes(on)["return"])
     evaluations = read_evaluations(on)
-    assert sorted(evaluations) == [512, 1024] and all(len(r) == 2 for r in evaluations.values())
+    start = json.loads((tmp_path / "on" / "summary.json").read_text()).get("bc_teacher_steps", 0)  # BC's PPO begins after its teacher
+    assert sorted(evaluations) == [start + 512, start + 1024] and all(len(r) == 2 for r in evaluations.values())
     assert read_evaluations(off) == {}

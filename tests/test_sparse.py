@@ -78,11 +78,12 @@ def test_the_first_rollout_is_the_same_in_both_modes_but_the_learner_rewards_dif
 @pytest.mark.parametrize("script", ppo_scripts())
 def test_every_ppo_script_logs_the_same_raw_returns_in_both_modes_and_learns_from_different_rewards(script, tmp_path, capsys):
     module = dict(zip(ppo_scripts(), script_modules()))[script]
+    bc = ["--bc-episodes", "2"] if "bc_episodes" in module.Args.__dataclass_fields__ else []  # 20 of the teacher's would spend it all
     weights = {}
     for mode in ("dense", "delayed"):
         code, err = run_in_process(module, ["--seed", "3", "--total-timesteps", "2048", "--update-epochs", "1", "--eval-interval", "0",
                                             "--reward-mode", mode, "--save-model", "--runs-dir", str(tmp_path), "--run-name", mode,
-                                            "--progress-interval", "1e9"], capsys)
+                                            "--progress-interval", "1e9", *bc], capsys)
         assert code == 0, err
         weights[mode] = torch.load(tmp_path / mode / "agent.pt", weights_only=True)["state_dict"]
     dense, delayed = read_episodes(str(tmp_path / "dense")), read_episodes(str(tmp_path / "delayed"))
