@@ -1,5 +1,6 @@
 """The teacher-guided peers of PRM: kickstarting and JSRL, checked by hand, and the student-only evaluation."""
 
+import json
 import math
 import os
 
@@ -8,6 +9,7 @@ import pytest
 import torch
 
 import ppo_baseline
+import ppo_bc
 import ppo_hurl
 import ppo_jsrl
 import ppo_kickstart
@@ -195,7 +197,7 @@ def test_default_guide_steps_are_the_teachers_mean_test_episode_length():
 
 
 @pytest.mark.parametrize("script, overrides", [(ppo_kickstart, dict(kick_coef=0.0)), (ppo_jsrl, dict(guide_steps=0)),
-                                              (ppo_hurl, dict(hurl_lambda0=1.0))])
+                                              (ppo_hurl, dict(hurl_lambda0=1.0)), (ppo_bc, dict(bc_episodes=0))])
 def test_the_method_switched_off_is_the_baseline_run_for_run(tmp_path, script, overrides):
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
@@ -214,10 +216,12 @@ def test_evaluation_leaves_training_unchanged(tmp_path, script):
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
     fields = script.Args.__dataclass_fields__
-    extra = {**(dict(teacher=str(teacher)) if "teacher" in fields else {}), **(dict(guide_steps=40) if "guide_steps" in fields else {})}
+    extra = {**(dict(teacher=str(teacher)) if "teacher" in fields else {}), **(dict(guide_steps=40) if "guide_steps" in fields else {}),
+             **(dict(bc_episodes=2, bc_epochs=2) if "bc_episodes" in fields else {})}
     off = script.main(short_run(script.Args, tmp_path, "off", seed=5, eval_interval=0, **extra))[0]
     on = script.main(short_run(script.Args, tmp_path, "on", seed=5, eval_interval=512, eval_episodes=2, **extra))[0]
     assert np.array_equal(read_episodes(off)["return"], read_episodes(on)["return"])
     evaluations = read_evaluations(on)
-    assert sorted(evaluations) == [512, 1024] and all(len(r) == 2 for r in evaluations.values())
+    start = json.loads((tmp_path / "on" / "summary.json").read_text()).get("bc_teacher_steps", 0)  # BC's PPO begins after its teacher
+    assert sorted(evaluations) == [start + 512, start + 1024] and all(len(r) == 2 for r in evaluations.values())
     assert read_evaluations(off) == {}
