@@ -347,7 +347,9 @@ def main(args: Args):
         run.iterations = 0 if args.bc_only else max(0, -(-(args.total_timesteps - run.bc_steps) // batch_size))
     last = max(run.iterations for run in runs)
     # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
-    next_obs = np.concatenate([run.envs.reset(seed=None if args.bc_episodes else run.seed) for run in runs])  # past the teacher's
+    for run in runs:  # past the teacher's episodes, a fresh one
+        run.next_obs = run.envs.reset(seed=None if args.bc_episodes else run.seed)
+    next_obs = np.concatenate([run.next_obs for run in runs])
     pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
     pack_actor = pack_policy(pack.stacked.actor, len(runs))
     global_step, start_time, last_print = 0, time.time(), 0.0

@@ -55,7 +55,8 @@ class Args:
     with TD3 teachers, the regret's alpha and options), controls (PRM taken apart on LunarLander, delayed and MountainCar) or
     tuning (each method's tune.py best config from results/tuning/{method}.json beside its defaults)"""
     methods: tuple[str, ...] | None = None
-    """methods: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, hurl, sb3-ppo (the SB3 peer, needs the bench extra);
+    """methods: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, hurl, bc, bc-only, qdagger, sb3-ppo (the SB3 peer, needs
+    the bench extra);
     default: the suite's"""
     seeds: tuple[int, ...] = SEEDS
     """seeds of every cell (the paper's five and five fixed others)"""

@@ -34,12 +34,15 @@ METHODS = {
     "kickstart": Method("Kickstarting (distillation)", ("ppo_kickstart.py",), True),
     "jsrl": Method("JSRL (guide, curriculum)", ("ppo_jsrl.py",), True, teacher_acts=True),
     "hurl": Method("HuRL, h(s) = max_a Q(s,a)", ("ppo_hurl.py",), True),
+    "bc": Method("BC warm-start, then PPO", ("ppo_bc.py",), True),
+    "bc-only": Method("BC alone (the clone, no PPO)", ("ppo_bc.py", "--bc-only"), True),
     "qdagger": Method("Kickstarting, QDagger's schedule", ("ppo_kickstart.py", "--kick-schedule", "qdagger"), True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
-DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl")
+DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
-          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "sb3-ppo": "tab:gray"}
+          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
+          "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
@@ -75,7 +78,7 @@ PENDULUM = Task("Pendulum-v1", why="continuous and fast: swing up and hold, ever
                 threshold=-200.0)  # no reward_threshold: -200 is ours, about where TD3 and SAC end
 SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYED), "teacher": (LUNAR,),
                "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,)}
-SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl"),
+SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"), "tuning": ("prm", "kickstart", "jsrl")}
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",

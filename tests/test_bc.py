@@ -107,24 +107,27 @@ def test_a_pack_of_two_seeds_clones_and_scores_as_the_two_solo_runs(tmp_path):
     assert summary(tmp_path / "pack3")["bc_teacher_steps"] != summary(tmp_path / "pack5")["bc_teacher_steps"]
 
 
-def test_a_packed_seed_whose_teacher_spent_more_stops_sooner_as_its_solo_run(tmp_path):
-    """Seed 3's teacher spends 225 steps, seed 5's 395: of 900, 2 rollouts of 512 for seed 3 and 1 for seed 5, in the pack as
-    alone; their first rollouts are their solo runs' (after an update a pack may round otherwise, see common/seeds.py)."""
+@pytest.mark.parametrize("total, rollouts", [(900, {3: 2, 5: 1}), (300, {3: 1, 5: 0})])
+def test_a_packed_seed_whose_teacher_spent_more_stops_sooner_as_its_solo_run(tmp_path, total, rollouts):
+    """Seed 3's teacher spends 225 steps, seed 5's 395: of 900, 2 rollouts of 512 for seed 3 and 1 for seed 5 (of 300: 1 and
+    none, its clone evaluated alone), in the pack as alone; their first rollouts are their solo runs' (after an update a pack
+    may round otherwise, see common/seeds.py)."""
     tiny_teacher(tmp_path / "teacher.pt")
-    flags = dict(teacher=str(tmp_path / "teacher.pt"), bc_episodes=2, bc_epochs=3, total_timesteps=900, eval_interval=256, eval_episodes=1)
+    flags = dict(teacher=str(tmp_path / "teacher.pt"), bc_episodes=2, bc_epochs=3, total_timesteps=total, eval_interval=256,
+                 eval_episodes=1)
     ppo_bc.main(short_run(ppo_bc.Args, tmp_path, "pack{seed}", seeds=(3, 5), **flags))
-    for seed, rollouts in ((3, 2), (5, 1)):
+    for seed, n_rollouts in rollouts.items():
         ppo_bc.main(short_run(ppo_bc.Args, tmp_path, f"solo{seed}", seed=seed, **flags))
         pack, solo = summary(tmp_path / f"pack{seed}"), summary(tmp_path / f"solo{seed}")
-        assert pack["global_step"] == solo["global_step"] == solo["bc_teacher_steps"] + rollouts * 512
+        assert pack["global_step"] == solo["global_step"] == solo["bc_teacher_steps"] + n_rollouts * 512
         assert pack["bc_teacher_steps"] == solo["bc_teacher_steps"] and pack["bc_agreement"] == solo["bc_agreement"]
         folders = [str(tmp_path / f"{kind}{seed}") for kind in ("pack", "solo")]
-        updated, evaluated = [read_updates(d) for d in folders], [read_evaluations(d) for d in folders]
-        assert updated[0]["losses/policy_loss"][0].tolist() == updated[1]["losses/policy_loss"][0].tolist()  # at the same env steps
-        assert len(updated[0]["losses/policy_loss"][0]) == rollouts and sorted(evaluated[0]) == sorted(evaluated[1])
+        updated, evaluated = [read_updates(d).get("losses/policy_loss", [[]])[0] for d in folders], [read_evaluations(d) for d in folders]
+        assert list(updated[0]) == list(updated[1]) and len(updated[0]) == n_rollouts  # at the same env steps
+        assert sorted(evaluated[0]) == sorted(evaluated[1]) and len(evaluated[0]) > 0
         packed, alone = (read_episodes(d) for d in folders)
         first = alone["global_step"] <= solo["bc_teacher_steps"] + 512
-        assert first.sum() > 0 and np.array_equal(packed["return"][: first.sum()], alone["return"][first])
+        assert np.array_equal(packed["return"][: first.sum()], alone["return"][first]) and (first.sum() > 0) == (n_rollouts > 0)
 
 
 def test_bad_bc_flags_are_refused_in_one_line_before_anything_is_written(tmp_path, capsys):
