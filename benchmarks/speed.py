@@ -24,10 +24,10 @@ sys.path.insert(0, ROOT)
 
 from common.cli import RunError, check_flags, parse_args, run_command  # noqa: E402
 from common.outputs import claim, command_line, regenerates, write_file, write_json  # noqa: E402
-NO_EVAL = ["--eval-interval", "0"]  # training speed alone: SB3's runs evaluate nothing either
+NO_EVAL = ["--eval-interval", "0"]  # training speed alone: no evaluation of the student, in SB3's PPO runs too
 SUITES = {
     # name: [(label, command)]; the first entry is the peer every ratio is against
-    "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo"]),
+    "ppo": [("SB3 PPO", ["benchmarks/sb3_peers.py", "--algo", "ppo", *NO_EVAL]),
             ("ppo_baseline.py", ["ppo_baseline.py", *NO_EVAL]),
             # alpha 0: the baseline's very trajectory with all of PRM's computation, so the SPS gap is PRM's cost alone
             ("ppo_prm.py (regret, alpha 0)", ["ppo_prm.py", "--score", "regret", "--alpha", "0", *NO_EVAL]),
@@ -38,7 +38,7 @@ SUITES = {
                 ("ppo_kickstart.py", ["ppo_kickstart.py", *NO_EVAL]),
                 ("ppo_jsrl.py", ["ppo_jsrl.py", *NO_EVAL])],
     # continuous actions: SB3's PPO on a Box env is a diagonal Gaussian with a state-independent log std, as ours
-    "continuous": [("SB3 PPO (continuous)", ["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", "LunarLanderContinuous-v3"]),
+    "continuous": [("SB3 PPO (continuous)", ["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", "LunarLanderContinuous-v3", *NO_EVAL]),
                    ("ppo_continuous.py", ["ppo_continuous.py", *NO_EVAL])],
     # TD3 on LunarLanderContinuous, both validating as train_teacher_td3.py does
     "td3": [("SB3 TD3 + validation", ["benchmarks/sb3_peers.py", "--algo", "td3", "--env-id", "LunarLanderContinuous-v3", "--validation"]),

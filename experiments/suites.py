@@ -112,7 +112,7 @@ TUNING_SPACES = {
     "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
 }
 TUNING_SEEDS = (11, 12, 13)
-# The student alone, evaluated during training by every PPO script (SB3 runs have no such evaluation)
+# The student alone, evaluated during training by every PPO script (and SB3's PPO peer, by our evaluator)
 EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
 EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
 
@@ -198,8 +198,7 @@ class Cell:
         if self.spec.uses_teacher:
             command += (["--alpha", repr(self.alpha)] if self.prm_script else []) + ["--teacher", self.teacher_file]
         command += list(self.flags)
-        if script != "benchmarks/sb3_peers.py":
-            command += ["--progress-interval", "30", *EVAL_FLAGS]
+        command += ([] if script == "benchmarks/sb3_peers.py" else ["--progress-interval", "30"]) + list(EVAL_FLAGS)
         return command
 
     def run(self, seed: int) -> "Run":
