@@ -44,9 +44,11 @@ COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+p
           "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
           "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
-CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py"}
+CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py",
+                      "ppo_hurl.py": "ppo_hurl_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
-CONTINUOUS_LABELS = {"prm": "PPO + PRM (regret, max from Q(s, mu(s)))", "pbrs": "PBRS, Phi(s) = Q(s, mu(s))"}
+CONTINUOUS_LABELS = {"prm": "PPO + PRM (regret, max from Q(s, mu(s)))", "pbrs": "PBRS, Phi(s) = Q(s, mu(s))",
+                     "hurl": "HuRL, h(s) = Q(s, mu(s))"}
 
 
 @dataclass(frozen=True)

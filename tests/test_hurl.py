@@ -59,3 +59,20 @@ def test_a_lambda0_below_one_changes_the_run(tmp_path):
                                                        hurl_lambda0=lam, eval_interval=0))[0]) for lam in (1.0, 0.5)}
     assert np.array_equal(runs[1.0]["return"][:3], runs[0.5]["return"][:3])  # the first rollout is the same policy's
     assert not np.array_equal(runs[1.0]["return"], runs[0.5]["return"])  # the update that follows is not
+
+
+def test_continuous_hurl_at_lambda0_one_is_ppo_continuous_run_for_run_and_below_one_is_not(tmp_path):
+    import ppo_continuous
+    import ppo_hurl_continuous
+    from tests.helpers import tiny_critic_teacher
+
+    tiny_critic_teacher(tmp_path / "teacher.pt")
+    base = ppo_continuous.main(short_run(ppo_continuous.Args, tmp_path, "base", eval_interval=0, save_model=True))[0]
+    runs = {lam: ppo_hurl_continuous.main(short_run(ppo_hurl_continuous.Args, tmp_path, f"hurl{lam}", eval_interval=0, save_model=True,
+                                                    teacher=str(tmp_path / "teacher.pt"), hurl_lambda0=lam))[0] for lam in (1.0, 0.5)}
+    weights = {name: torch.load(f"{d}/agent.pt", weights_only=True)["state_dict"] for name, d in (("base", base), *runs.items())}
+    assert np.array_equal(read_episodes(base)["return"], read_episodes(runs[1.0])["return"])
+    assert all(torch.equal(weights["base"][k], weights[1.0][k]) for k in weights["base"])  # the update too, bit for bit
+    assert not all(torch.equal(weights["base"][k], weights[0.5][k]) for k in weights["base"])
+    shaped = read_episodes(runs[0.5])
+    assert not np.allclose(shaped["return"], shaped["shaped_return"])  # the learner's reward is reshaped, the logged one raw
