@@ -13,6 +13,8 @@ from common.metrics import SUMMARY_FILE, read_episodes, read_updates
 from common.outputs import write_file
 from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, ROOT, Run, task_threshold
 
+LATE_EVALUATIONS = 5  # a run's last evaluations whose spread says whether it swings or collapses late
+
 
 def moving_average(returns: np.ndarray, window: int = 100) -> np.ndarray:
     """Mean of the last `window` returns at each episode, from the first full window on."""
@@ -70,16 +72,19 @@ def pooled_finals(evaluations: dict) -> list:
 
 def student_alone_metrics(folder: str, student_steps: int, threshold: float) -> dict:
     """From eval.csv: the final return of the student alone, deterministic and sampled (the mean of the last EVAL_WINDOW
-    evaluations' episodes), and the env step of the first evaluation at which the deterministic one reaches threshold
-    (censored at the run's steps)."""
+    evaluations' episodes), the env step of the first evaluation at which the deterministic one reaches threshold
+    (censored at the run's steps), and how far its last LATE_EVALUATIONS evaluations' means spread (max - min)."""
     out = {}
     for mode, suffix in (("deterministic", ""), ("sampled", "_sampled")):
         pooled = pooled_finals(read_evaluations(folder, mode))
         out[f"eval_final_return{suffix}"] = pooled[-1] if pooled else float("nan")
         if not suffix:
-            steps = sorted(read_evaluations(folder, mode))
+            evaluations = read_evaluations(folder, mode)
+            steps = sorted(evaluations)
             hits = [k for k in range(EVAL_WINDOW - 1, len(steps)) if pooled[k] >= threshold]
-            out.update(eval_steps_to_solve=steps[hits[0]] if hits else student_steps, eval_solved=bool(hits))
+            late = [float(np.mean(evaluations[step])) for step in steps[-LATE_EVALUATIONS:]]  # each evaluation's own mean
+            out.update(eval_steps_to_solve=steps[hits[0]] if hits else student_steps, eval_solved=bool(hits),
+                       eval_late_spread=float(np.ptp(late)) if len(late) == LATE_EVALUATIONS else float("nan"))
     return out
 
 

@@ -4,6 +4,7 @@ returns its lines; a comparison it prints is added to the report's family and fi
 
 import numpy as np
 
+from experiments.collect import LATE_EVALUATIONS
 from experiments.plots import plot_curves, plot_student_alone
 from experiments.stats import iqm_with_ci
 from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, shipped_teacher, task_threshold
@@ -74,6 +75,17 @@ def teacher_rows(ctx, cells: list, width: int) -> list:
     return rows
 
 
+def robustness(ctx, cell, finals: np.ndarray) -> str:
+    """The worst seed's final return and how many seeds swing late: their last LATE_EVALUATIONS evaluations' deterministic
+    means spread over more than a quarter of the way from a random policy's return to the solved threshold."""
+    from experiments.baselines import load
+
+    bound = 0.25 * (task_threshold(cell.task, ctx.args) - load()[cell.task.env_id])
+    spreads = [r.get("eval_late_spread", np.nan) for r in ctx.cell_rows(cell)]
+    swing = sum(spread > bound for spread in spreads if np.isfinite(spread))
+    return f"{np.min(finals):.1f}; {swing}/{sum(np.isfinite(spreads))} swing late"
+
+
 def ranking(ctx) -> list:
     """Per task, the suite's methods ranked on the student alone's deterministic final return, the sampled one beside it,
     each against PPO and against PRM."""
@@ -83,7 +95,9 @@ def ranking(ctx) -> list:
              "(JSRL's counts the env steps it had spent, its curriculum's evaluations too, as its budget does). "
              "Training return: the last 100 training episodes' raw return (JSRL's partly acted by its guide, †). Env steps in all: "
              "the student's, the teacher's cost and JSRL's evaluations of its combined policy. The teacher's own row is its greedy test "
-             "on its own held-out episodes, beside the students, never ranked."]
+             "on its own held-out episodes, beside the students, never ranked. A seed swings late when the deterministic means of its "
+             f"last {LATE_EVALUATIONS} evaluations span more than a quarter of the way from a random policy's return to the "
+             "solved threshold (a late collapse or swing that a mean of the last three can hide)."]
     for task in SUITE_TASKS[ctx.args.suite]:
         cells = [c for c in ctx.base(task) if np.isfinite(ctx.finals(c)).all()]  # an SB3 run has no student-alone evaluation
         if not cells:
@@ -98,20 +112,23 @@ def ranking(ctx) -> list:
                          f"{iqm:.1f} [{lo:.1f}, {hi:.1f}]",
                          "–" if ppo is None or cell == ppo else ctx.compare(cell, ppo),
                          "–" if prm is None or cell in (prm, ppo) else ctx.compare(cell, prm),
-                         per_seed(finals), fmt_mean_std([r["final_100_return"] for r in rs]) + (" †" if cell.spec.teacher_acts else ""),
+                         per_seed(finals), robustness(ctx, cell, finals),
+                         fmt_mean_std([r["final_100_return"] for r in rs]) + (" †" if cell.spec.teacher_acts else ""),
                          f"{np.mean([r['env_steps_with_teacher'] for r in rs]):,.0f}"])
             ctx.values[f"{task.name}:{cell.key}:final"] = fmt_mean_std(finals)
             ctx.values[f"{task.name}:{cell.key}:sampled"] = fmt_mean_std(ctx.finals(cell, "sampled"))
             ctx.values[f"{task.name}:{cell.key}:solve"] = alone_solve(rs)
+            ctx.values[f"{task.name}:{cell.key}:robust"] = robustness(ctx, cell, finals)
             diagnose(ctx, cell, rs)
             for other, name in ((ppo, "ppo"), (prm, "prm")):
                 if other is not None and cell not in (other, ppo if name == "prm" else None):
                     ctx.values[f"{task.name}:{cell.key}:vs:{name}"] = ctx.compare(cell, other)
-        rows += teacher_rows(ctx, cells, 11)
+        rows += teacher_rows(ctx, cells, 12)
         threshold = task_threshold(task, ctx.args)
         lines += ["", f"### {task.name}", "", f"{task.why}; solved at {threshold:g}.", "",
                   *table(["rank", "method", "final return, deterministic", "sampled", "env steps to solve", "IQM [95% CI]",
-                          "against PPO", "against PRM", "per seed, deterministic", "training return (last 100)", "env steps in all"], rows)]
+                          "against PPO", "against PRM", "per seed, deterministic", "worst seed; seeds swinging late",
+                          "training return (last 100)", "env steps in all"], rows)]
     return lines
 
 
