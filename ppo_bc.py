@@ -30,6 +30,7 @@ from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
                           progress_line, result_line, run_seeds, start_runs)
+from common.metrics import EVAL_WINDOW
 from common.teacher import find_teacher, load_teacher
 
 
@@ -355,8 +356,9 @@ def main(args: Args):
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
-        for run in (run for run in runs if not run.iterations):  # the clone is all it has (--bc-only)
-            evaluate_runs([run], run.bc_steps, final=True)
+        for run in (run for run in runs if not run.iterations):  # the clone is all it has (--bc-only): as many start states as
+            for _ in range(EVAL_WINDOW):  # a final return of PPO's reads, EVAL_WINDOW evaluations at its one step
+                evaluate_runs([run], run.bc_steps, final=True)
         for iteration in range(1, last + 1):
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             if args.anneal_lr:  # over the baseline's iterations: every seed's schedule alike (one with fewer stops above 0)
