@@ -6,7 +6,7 @@ figures, values.json (every value the discussion and README quote) and runs.tar.
 finished run is found again and not rerun, so a stopped reproduction resumes; a failed run is reported and the others go
 on. Every suite shares one runs folder, so a cell two suites share runs once.
 
-    python reproduce.py                          # the paper's Tables 1 and 2, the peers: 7 methods x 10 seeds -> results/paper
+    python reproduce.py                          # the paper's Tables 1 and 2, the peers: 10 methods x 10 seeds -> results/paper
     python reproduce.py --suite sparse           # MountainCar, Acrobot, delayed LunarLander -> results/sparse
     python reproduce.py --suite teacher          # teacher strength, cost, matched budget and alpha -> results/teacher_study
     python reproduce.py --suite continuous       # continuous actions with TD3 critic teachers, the regret's options -> results/continuous
