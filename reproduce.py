@@ -30,8 +30,8 @@ from common.outputs import writable_dir
 from experiments import continuous, readme, sections, studies
 from experiments.launch import GridLock, run_grid
 from experiments.report import grid_of, may_replace, write_report
-from experiments.suites import (CONTINUOUS_METHODS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells, plan_runs, resolve_suite,
-                                task_threshold)
+from experiments.suites import (CONTINUOUS_METHODS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
+                                plan_runs, resolve_suite, task_threshold)
 
 TITLES = {"paper": "StepScorer: the paper's Tables 1 and 2, and the established ways of using the same teacher",
           "sparse": "StepScorer: sparse and delayed rewards", "teacher": "StepScorer: is PRM worth its teacher?",
@@ -60,6 +60,9 @@ class Args:
     default: the suite's"""
     seeds: tuple[int, ...] = SEEDS
     """seeds of every cell (the paper's five and five fixed others)"""
+    confirmation_seeds: tuple[int, ...] = ()
+    """tuning suite: every default and tuned cell runs at these seeds too, which neither the studies nor --seeds use; the ones
+    chosen for it are experiments/suites.py's CONFIRMATION_SEEDS (21..30), not yet the committed grid's"""
     total_timesteps: int = 200_000
     """the student's environment steps a run"""
     alpha: float = 1.0
@@ -107,6 +110,8 @@ def check_args(args: Args):
     check_flags(args, positive=("workers", "seeds_per_process", "total_timesteps", "window", "bootstrap_resamples", "matched_budget_steps"))
     if not args.seeds or len(set(args.seeds)) != len(args.seeds):
         raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
+    if len(set(args.confirmation_seeds)) != len(args.confirmation_seeds) or set(args.confirmation_seeds) & set(args.seeds):
+        raise UserError(f"--confirmation-seeds must be distinct and apart from --seeds, not {args.confirmation_seeds}")
     if args.teacher is not None and len(SUITE_TASKS[args.suite]) > 1:
         raise UserError(f"--teacher is for a suite of one task; the {args.suite} suite takes each task's teachers/{{env_id}}.pt")
     for module, why in (("stable_baselines3", "sb3-ppo" in args.methods), ("ray", args.ray is not None)):
@@ -141,7 +146,7 @@ def resolve_out_dir(args: Args):
         return
     own = grid_of(resolve_suite(Args(suite=args.suite)))
     this = resolve_suite(copy.copy(args))
-    args.differ = [name for name, value in grid_of(this).items() if value != own[name]]
+    args.differ = [name for name, value in grid_of(this).items() if value != own.get(name)]
     if args.differ:
         args.out_dir = os.path.join(this.runs_dir, "reports", args.suite)
         kept = [os.path.join(ROOT, "results"), os.path.join(ROOT, "teachers")]

@@ -42,9 +42,10 @@ class Context:
     def cell_rows(self, cell) -> list:
         return sorted((r for r in self.rows if r["task"] == cell.task.name and r["cell"] == cell.key), key=lambda r: r["seed"])
 
-    def finals(self, cell, mode: str = "deterministic") -> np.ndarray:
+    def finals(self, cell, mode: str = "deterministic", seeds=None) -> np.ndarray:
+        """A cell's final returns, seed by seed in increasing order; seeds: only those (default every seed it ran)."""
         key = "eval_final_return" + ("" if mode == "deterministic" else "_sampled")
-        return np.array([r[key] for r in self.cell_rows(cell)])
+        return np.array([r[key] for r in self.cell_rows(cell) if seeds is None or r["seed"] in seeds])
 
     def base(self, task) -> list:
         """The suite's base cells of a task (its methods at the suite's alpha, steps and teacher) that have runs."""
@@ -168,7 +169,8 @@ GRID_FLAGS = ("suite", "methods", "seeds", "total_timesteps", "alpha", "teacher"
 
 
 def grid_of(args) -> dict:
-    return {name: list(value) if isinstance(value := getattr(args, name, None), tuple) else value for name in GRID_FLAGS}
+    names = GRID_FLAGS + (("confirmation_seeds",) if getattr(args, "confirmation_seeds", ()) else ())  # the tuning suite's second set
+    return {name: list(value) if isinstance(value := getattr(args, name, None), tuple) else value for name in names}
 
 
 REPORT_FILES = ("report.md", "runs.csv", "values.json", store.ARCHIVE)  # and its figures, *.png

@@ -321,7 +321,7 @@ def load_tuned(args) -> dict:
     from experiments.suites import TUNING_SPACES
 
     tuned, budgets = {}, {}
-    for method in args.methods:
+    for method in [m for m in args.methods if m in TUNING_SPACES]:  # a peer with no space (SB3's PPO) runs at its defaults
         path = os.path.relpath(os.path.join(suite_home(args.suite), f"{method}.json"))
         if not os.path.exists(path):
             raise UserError(f"{path} is missing: python tune.py --method {method} --out {path} first (README shows the study's commands)")
@@ -343,45 +343,69 @@ def load_tuned(args) -> dict:
 
 
 def tuning(ctx) -> list:
-    """Each method tuned by tune.py with the same number of trials, its best config run at every seed beside its defaults."""
+    """Each method tuned by tune.py with the same number of trials, its best config beside its defaults, both at the scoring
+    seeds and again at the confirmation seeds; tuned against tuned and default against default, each against PRM's."""
+    from experiments.sections import robustness
     from experiments.suites import METHODS, TUNING_SPACES, tuned_cell
 
-    rows, comparisons, tuned_cells = [], [], {}
+    scoring = set(ctx.args.seeds)
+    rows, comparisons, cells = [], [], {}
     for method in ctx.args.methods:
-        with open(os.path.join(suite_home(ctx.args.suite), f"{method}.json")) as f:
-            summary = json.load(f)
         default = cell_like(ctx, method=method, task=LUNAR, flags=(), alpha=1.0)
-        key = tuned_cell(method, LUNAR, ctx.args.total_timesteps, summary["best"]["params"]).key
-        tuned = next((c for c in ctx.cells if c.key == key and ctx.cell_rows(c)), None)
-        if default is None or tuned is None:
+        tuned = None
+        if method in TUNING_SPACES:
+            with open(os.path.join(suite_home(ctx.args.suite), f"{method}.json")) as f:
+                summary = json.load(f)
+            key = tuned_cell(method, LUNAR, ctx.args.total_timesteps, summary["best"]["params"]).key
+            tuned = next((c for c in ctx.cells if c.key == key and ctx.cell_rows(c)), None)
+        if default is None:
             continue
-        tuned_cells[method] = tuned
+        cells[method] = (default, tuned)
+        name = f"tuning:{method}"
+        ctx.values.update({name + ":default": fmt_mean_std(ctx.finals(default, seeds=scoring)),
+                           name + ":default20": fmt_mean_std(ctx.finals(default)),
+                           name + ":default:robust": robustness(ctx, default, ctx.finals(default))})
+        if tuned is None:
+            rows.append([METHODS[method].label, "–", "–", "defaults only", "–", ctx.values[name + ":default"],
+                         ctx.values[name + ":default20"], "–", "–", "–", "–", ctx.values[name + ":default:robust"], "–"])
+            continue
         states = [t["state"] for t in summary["trials"]]
-        trials = f"{len(states)} ({states.count('COMPLETE')} complete, {states.count('PRUNED')} pruned)"
         space = ", ".join(f"{flag} {kind} [{low:g}, {high:g}]" for flag, (kind, low, high) in TUNING_SPACES[method].items())
         flags = ", ".join(f"{flag} {value:.3g}" if isinstance(value, float) else f"{flag} {value}"
                           for flag, value in summary["best"]["params"].items())
-        name = f"tuning:{method}"
-        ctx.values.update({name + ":trials": trials, name + ":flags": flags, name + ":best": f"{summary['best']['value']:.1f}",
-                           name + ":default": fmt_mean_std(ctx.finals(default)), name + ":tuned": fmt_mean_std(ctx.finals(tuned)),
+        ctx.values.update({name + ":trials": f"{len(states)} ({states.count('COMPLETE')} complete, {states.count('PRUNED')} pruned)",
+                           name + ":flags": flags, name + ":best": f"{summary['best']['value']:.1f}",
+                           name + ":tuned": fmt_mean_std(ctx.finals(tuned, seeds=scoring)),
+                           name + ":tuned20": fmt_mean_std(ctx.finals(tuned)),
                            name + ":tuned:sampled": fmt_mean_std(ctx.finals(tuned, "sampled")),
+                           name + ":tuned:robust": robustness(ctx, tuned, ctx.finals(tuned)),
                            name + ":vs:default": ctx.compare(tuned, default)})
         ctx.values.setdefault("tuning:seeds", ", ".join(map(str, summary["plan"]["seeds"])))
-        rows.append([METHODS[method].label, space, trials, flags, ctx.values[name + ":best"], ctx.values[name + ":default"],
-                     ctx.values[name + ":tuned"], ctx.values[name + ":tuned:sampled"], ctx.values[name + ":vs:default"]])
-    if "prm" in tuned_cells:
-        for method in [m for m in tuned_cells if m != "prm"]:
-            token = ctx.compare(tuned_cells[method], tuned_cells["prm"])
-            ctx.values[f"tuning:{method}:vs:prm"] = token
-            comparisons.append([f"{METHODS[method].label}, tuned, against PRM, tuned", token])
+        rows.append([METHODS[method].label, space, ctx.values[name + ":trials"], flags, ctx.values[name + ":best"],
+                     *(ctx.values[name + k] for k in (":default", ":default20", ":tuned", ":tuned20", ":tuned:sampled", ":vs:default",
+                                                       ":default:robust", ":tuned:robust"))])
+    for kind, index in (("tuned", 1), ("default", 0)):  # each against PRM's of the same kind, at every seed both ran
+        prm = cells.get("prm", (None, None))[index]
+        for method, pair in cells.items():
+            if method != "prm" and prm is not None and pair[index] is not None:
+                token = ctx.compare(pair[index], prm)
+                ctx.values[f"tuning:{method}:{'' if kind == 'tuned' else 'default:'}vs:prm"] = token
+                comparisons.append([f"{METHODS[method].label}, {kind}, against PRM, {kind}", token])
+    if "ppo" in cells and "sb3-ppo" in cells:  # our PPO beside SB3's, the same config, the same student-alone protocol
+        ctx.values["tuning:ppo:vs:sb3-ppo"] = ctx.compare(cells["ppo"][0], cells["sb3-ppo"][0])
+        comparisons.append(["PPO (ours), default, against SB3's PPO, the same config", ctx.values["tuning:ppo:vs:sb3-ppo"]])
     if not rows:
         return []
-    return ["## Tuned against default", "",
+    return ["## Tuned against default, tuned against tuned", "",
             "`tune.py` ran an Optuna study of each method's flags with the same number of trials and the same seeds "
-            f"({ctx.values['tuning:seeds']}: none of the seeds that score the configs below), the value of a trial the student "
-            "alone's deterministic final return averaged over its seeds; the best trial's config then ran at every seed of this "
-            "report, beside the method's defaults (the paper suite's runs). Optuna's TPE samples its first ten trials at random, "
-            "so a study of ten trials or fewer is a random search.", "",
+            f"({ctx.values.get('tuning:seeds', '–')}: none of the seeds that score the configs below), the value of a trial the "
+            "student alone's deterministic final return averaged over its seeds; the best trial's config then ran beside the "
+            f"method's defaults at the {len(scoring)} scoring seeds and again at {len(ctx.args.confirmation_seeds)} confirmation seeds "
+            f"({', '.join(map(str, ctx.args.confirmation_seeds))}), which neither the studies nor the scoring grid used. The comparisons "
+            "are over all of a cell's seeds. Optuna's TPE samples its first ten trials at random, so a study of ten trials or "
+            "fewer is a random search.", "",
             *table(["method", "search space", "trials", "best trial's flags", "best trial's value, tuning seeds",
-                    "default, final return", "tuned, final return", "tuned, sampled", "tuned against default"], rows),
+                    f"default, {len(scoring)} scoring seeds", "default, all seeds", f"tuned, {len(scoring)} scoring seeds",
+                    "tuned, all seeds", "tuned, sampled", "tuned against default", "default: worst seed; swinging late",
+                    "tuned: worst seed; swinging late"], rows),
             "", *table(["comparison", "P(first > second), exact p"], comparisons)]

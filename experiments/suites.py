@@ -5,7 +5,7 @@ seed. Runs are named by task, cell and seed, so a cell two suites share is one s
 """
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from common.cli import UserError
 from common.metrics import EVAL_WINDOW  # noqa: F401  the student-alone final return's evaluations, read by the reports
@@ -116,6 +116,8 @@ TUNING_SPACES = {
     "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
 }
 TUNING_SEEDS = (11, 12, 13)
+# The tuning suite scores every default and tuned cell again on these, fixed once: neither the scoring seeds nor the tuning ones
+CONFIRMATION_SEEDS = tuple(range(21, 31))
 # The student alone, evaluated during training by every PPO script (and SB3's PPO peer, by our evaluator)
 EVAL_INTERVAL, EVAL_EPISODES = 10_240, 10
 EVAL_FLAGS = ("--eval-interval", str(EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES))
@@ -159,6 +161,7 @@ class Cell:
     flags: tuple = ()
     name: str = ""  # its label in tables, default the method's
     seeds: int = 0  # on the first this many of the suite's seeds (the paper's five by default), if not on all of them
+    extra_seeds: tuple = ()  # and on these too (the tuning suite's confirmation seeds)
 
     @property
     def spec(self) -> Method:
@@ -276,8 +279,11 @@ def plan_cells(args) -> list:
     if args.suite == "continuous" and "prm" in methods:
         base += [Cell("prm", task, steps, a, None, options, f"PPO + PRM, alpha {a:g}" + (f" ({name})" if name else ""), len(PAPER_SEEDS))
                  for task in tasks for name, options in REGRET_OPTIONS.items() for a in CONTINUOUS_ALPHAS if (a, name) != (args.alpha, "")]
-    if args.suite == "tuning":
-        base += [tuned_cell(m, LUNAR, steps, args.tuned[m], f"{METHODS[m].label}, tuned") for m in methods]
+    if args.suite == "tuning":  # every default and tuned cell at the scoring and the confirmation seeds
+        confirm = tuple(args.confirmation_seeds)
+        base = [replace(cell, extra_seeds=confirm) for cell in base]
+        base += [replace(tuned_cell(m, LUNAR, steps, args.tuned[m], f"{METHODS[m].label}, tuned"), extra_seeds=confirm)
+                 for m in methods if m in args.tuned]
     if args.suite == "controls":
         base += [Cell(method, task, steps, alpha, None, flags, label)
                  for task in tasks for method, flags, alpha, label in CONTROLS.values()]
@@ -296,8 +302,9 @@ def tuned_cell(method: str, task: Task, steps: int, params: dict, name: str = ""
 
 
 def cell_seeds(cell: Cell, seeds) -> list:
-    """The seeds a cell runs on: the suite's, or the first cell.seeds of them."""
-    return list(seeds)[:cell.seeds] if cell.seeds else list(seeds)
+    """The seeds a cell runs on: the suite's, or the first cell.seeds of them; then its extra seeds."""
+    base = list(seeds)[:cell.seeds] if cell.seeds else list(seeds)
+    return base + [seed for seed in cell.extra_seeds if seed not in base]
 
 
 def plan_runs(args) -> list:

@@ -61,8 +61,8 @@ def shrunk(command: str, scratch: str):
                  "--test-episodes", "1", "--hidden-sizes", "16", "16", "--runs-dir", runs,
                  "--save-path", os.path.join(scratch, "teacher.pt")]
     elif script == "reproduce.py":
-        extra = ["--seeds", "1", "--total-timesteps", "256", "--matched-budget-steps", "512", "--bootstrap-resamples", "100",
-                 "--runs-dir", runs, "--out-dir", out]
+        extra = ["--seeds", "1", "--confirmation-seeds", "2", "--total-timesteps", "256", "--matched-budget-steps", "512",
+                 "--bootstrap-resamples", "100", "--runs-dir", runs, "--out-dir", out]
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1", "--out", os.path.join(scratch, "speed.md")]
         extra += ["--pack-sizes", "1", "2"] if "seeds" in argv else []

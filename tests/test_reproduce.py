@@ -14,6 +14,7 @@ import pytest
 import reproduce
 from common.cli import RunError, UserError
 from experiments import collect, readme, sections, stats, store, suites, tables
+from experiments.report import grid_of
 from tests.helpers import run_in_process, run_pids, run_script
 
 TINY = ["--methods", "ppo", "prm", "--seeds", "1", "2", "--total-timesteps", "2048", "--workers", "2", "--bootstrap-resamples", "200"]
@@ -31,6 +32,17 @@ def suite_args(suite="paper", **overrides):
 
 # ------------------------------------------------------------------ the suites as data
 
+
+def test_the_tuning_suite_scores_every_default_and_tuned_cell_again_at_its_confirmation_seeds(capsys):
+    args = suite_args("tuning", confirmation_seeds=suites.CONFIRMATION_SEEDS)
+    cells = suites.plan_cells(args)
+    assert len(cells) == 2 * len(args.methods)  # each method's default and its tuned cell
+    for cell in cells:
+        assert suites.cell_seeds(cell, args.seeds) == list(suites.SEEDS) + list(suites.CONFIRMATION_SEEDS)
+    assert not set(suites.CONFIRMATION_SEEDS) & (set(suites.SEEDS) | set(suites.TUNING_SEEDS))
+    assert "confirmation_seeds" in grid_of(args) and "confirmation_seeds" not in grid_of(suite_args("tuning"))
+    code, err = run_in_process(reproduce, ["--suite", "tuning", "--report-only", "--confirmation-seeds", "1", "21"], capsys)
+    assert code == 2 and "--confirmation-seeds must be distinct and apart from --seeds" in err, err
 
 @pytest.mark.parametrize("suite", list(suites.SUITE_TASKS))
 def test_every_suite_plans_each_cell_once_and_each_run_once(suite):
