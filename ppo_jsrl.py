@@ -1,16 +1,14 @@
-"""PPO + jump-start RL (Uchendu et al. 2022, arXiv:2204.02372), the curriculum variant: ppo_baseline.py plus a guide.
+"""PPO + jump-start RL (Uchendu et al. 2022, arXiv:2204.02372): ppo_baseline.py plus a guide, the teacher's greedy policy.
 
-The teacher's greedy policy (the same frozen DQN PRM reads) acts the first h steps of every episode, the student
-the rest. h starts at --guide-steps and steps down in --curriculum-stages equal stages to 0 by JSRL's rule: the
-combined policy (guide for h steps, then the student, both greedy) is evaluated every --jsrl-eval-interval env steps,
-and h steps down once the mean of its last --jsrl-window evaluations is at least best - tolerance * |best|, best being
-the highest such mean so far, kept across stages (as the paper and the SB3 jsrl package do). A seed stops once its
-rollouts and those evaluations (curriculum_env_steps in summary.json) reach --total-timesteps: every method here gets
-the same env steps (this repo's accounting; neither the paper nor the SB3 jsrl package counts the evaluations).
+The paper's settings are Stable-Baselines3's PPO defaults, and everything the paper leaves out follows SB3
+too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, no LR
+annealing, no value clipping); each is a flag.
 
-PPO is on-policy, so guided steps enter neither the ratio nor the value loss; the guide acts only at an episode's start,
-so every step after a student step is the student's, its advantages and returns on-policy. Episodes the guide began are
-logged apart (charts/guided_return); the student alone (eval.csv) is the score. --guide-steps 0 is ppo_baseline.py's run.
+The guide (the same frozen DQN PRM reads) acts the first h steps of every episode, the student the rest: h steps down from
+--guide-steps to 0 by JSRL's curriculum (JumpStartCurriculum, on evaluations of the combined policy paid out of the budget:
+common.seeds.Budget). Guided steps enter no loss (the guide acts only at an episode's start, so the student's steps stay
+on-policy); episodes the guide began are logged apart (charts/guided_return): the student alone (eval.csv) is the score.
+--guide-steps 0 is ppo_baseline.py.
 
     python ppo_jsrl.py --seed 42
     tensorboard --logdir runs
@@ -34,9 +32,9 @@ from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import run_episodes, save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
-from common.seeds import (SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, progress_line, result_line, run_seeds,
-                          start_runs)
-from common.teacher import find_teacher, load_teacher
+from common.seeds import (Budget, PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, pack_policy, progress_line,
+                          result_line, run_seeds, start_runs)
+from common.teacher import find_teacher, load_teacher, mean_test_length
 
 JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations: held out from training's and the student's
 
@@ -136,7 +134,7 @@ class Args:
     jsrl_tolerance: float = 0.05
     """h steps down once that moving mean is at least best - tolerance * |best| (the SB3 jsrl package's 0.05)"""
     jsrl_eval_interval: int = 4096
-    """rollout env steps between two evaluations of the combined policy (their episodes are env steps spent, out of the budget)"""
+    """rollout env steps between two evaluations of the combined policy (paid out of the budget: neither the paper nor SB3 jsrl do)"""
     jsrl_eval_episodes: int = 10
     """episodes of each evaluation of the combined policy (env seeds 4,000,000 + ..., held out from training's)"""
 
@@ -170,12 +168,10 @@ class Agent(nn.Module):
         return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
 
-def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps: int, guide=None, guide_steps: int = 0,
-                    guided_count=None):
-    """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy); the first
-    guide_steps steps of each episode take guide's greedy action instead (guided, marked in rollout["guided"]).
-    guided_count holds each env's guided steps of its unfinished episode (updated in place); an episode that
-    ends reports them as its fifth field.
+def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, guide, guide_steps, guided_count):
+    """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy), but for guide's greedy action in
+    the first guide_steps (h: one, or each env's) steps of each episode (marked in rollout["guided"]). guided_count: each env's
+    guided steps so far in its episode (in place), the fifth field of an episode that ends.
 
     Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
     truncated and final_obs (the true next observation where an episode ended, for bootstrapping), raw_obs and
@@ -191,17 +187,15 @@ def collect_rollout(envs, policy: NumpyMLP, rng, next_obs: np.ndarray, num_steps
     terminated = np.zeros((num_steps, num_envs), bool)
     truncated = np.zeros((num_steps, num_envs), bool)
     guided = np.zeros((num_steps, num_envs), bool)
-    guided_count = np.zeros(num_envs, np.int64) if guided_count is None else guided_count
     episodes = []
     gumbel_noise = rng.gumbel(size=(num_steps, num_envs, envs.single_action_space.n))  # one draw per rollout
     for step in range(num_steps):
         obs[step], raw_obs[step] = next_obs, envs.raw_obs
         actions[step] = sample_categorical(policy(next_obs), gumbel_noise[step])
-        if guide_steps:
-            guided[step] = envs.lengths < guide_steps  # the episode's first guide_steps steps are the guide's
-            if guided[step].any():
-                actions[step] = np.where(guided[step], guide(envs.raw_obs).argmax(-1), actions[step])  # the teacher sees raw observations
-                guided_count += guided[step]
+        guided[step] = envs.lengths < guide_steps  # the episode's first guide_steps steps are the guide's
+        if guided[step].any():
+            actions[step] = np.where(guided[step], guide(envs.raw_obs).argmax(-1), actions[step])  # the teacher sees raw observations
+            guided_count += guided[step]
         next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
         if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
             final_obs[step], raw_final_obs[step] = ended_obs, envs.raw_final_obs
@@ -284,11 +278,7 @@ class JumpStartCurriculum:
     def __init__(self, first: int, stages: int, window: int, tolerance: float):
         self.levels = [round(first * (1 - k / stages)) for k in range(stages + 1)]
         self.window, self.tolerance = window, tolerance
-        self.stage, self.means, self.best = 0, [], -np.inf
-
-    @property
-    def guide_steps(self) -> int:
-        return self.levels[self.stage]
+        self.stage, self.guide_steps, self.means, self.best = 0, self.levels[0], [], -np.inf
 
     def update(self, evaluation_mean: float):
         """After an evaluation of the combined policy, with its mean raw return: step h down if the rule says so."""
@@ -298,6 +288,7 @@ class JumpStartCurriculum:
         moving = float(np.mean(self.means[-self.window:]))
         if self.best > -np.inf and moving >= self.best - self.tolerance * abs(self.best):
             self.stage += 1
+            self.guide_steps = self.levels[self.stage]
         self.best = max(self.best, moving)
 
 
@@ -336,12 +327,7 @@ def main(args: Args):
     obs_dim, n_actions = envs[0].obs_dim, int(envs[0].single_action_space.n)
     args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
     teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
-    guide_steps = args.guide_steps
-    if guide_steps is None:  # the teacher's mean episode length in its test
-        if "cost" not in teacher_meta:
-            raise UserError(f"{args.teacher} does not record its test episodes' length: give --guide-steps")
-        guide_steps = round(teacher_meta["cost"]["test_env_steps"] / teacher_meta["evaluation"]["episodes"])
-    guide = NumpyMLP(teacher.net)
+    guide_steps = mean_test_length(teacher_meta, args.teacher) if args.guide_steps is None else args.guide_steps  # h at first
     runs = start_runs(args, seeds, envs, extra_columns=["guided_steps"])  # per seed: its envs, folder, logs, evaluator, RNGs
     if args.capture_video:
         runs[0].envs.record_video(os.path.join(runs[0].run_dir, "videos"))
@@ -352,63 +338,55 @@ def main(args: Args):
     # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor (a row a seed): see FlatAdam for why
     optimizer = FlatAdam(pack, lr=args.learning_rate, eps=args.adam_eps)
     for run in runs:
-        run.policy = NumpyMLP(run.agent.actor)  # acts in the rollout; views the actor's weights (made after the pack moved them)
-        run.next_obs = run.envs.reset(seed=run.seed)
+        run.policy = NumpyMLP(run.agent.actor)  # evaluates the student; views the actor's weights (made after the pack moved them)
         run.normalize_reward = RewardNormalizer(args.num_envs, args.gamma) if args.norm_reward else None
         run.curriculum = JumpStartCurriculum(guide_steps, args.curriculum_stages, args.jsrl_window, args.jsrl_tolerance)
-        run.curriculum_envs, run.curriculum_env_steps = [gym.make(args.env_id) for _ in range(args.jsrl_eval_episodes)], 0
-        run.guided_count = np.zeros(args.num_envs, np.int64)
-        run.stopped_at = None  # its rollout steps once rollouts + curriculum evaluations reached --total-timesteps
-        run.own_returns = []  # returns of the episodes the student acted alone: the only training returns shown as its
+        run.curriculum_envs = [gym.make(args.env_id) for _ in range(args.jsrl_eval_episodes)]
 
     batch_size = args.num_envs * args.num_steps
-    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3 (at most: see stopped_at)
+    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
+    next_obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
+    pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
+    pack_actor = pack_policy(pack.stacked.actor, len(runs))
+    guide, pack_guide = NumpyMLP(teacher.net), pack_policy(teacher.net, len(runs))  # the guide alone, and acting for every seed
+    budget, guided_count = Budget(runs, args.total_timesteps, pack_envs), np.zeros(pack_envs.num_envs, np.int64)
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
-        for iteration in range(1, num_iterations + 1):
+        for iteration in budget.iterations(num_iterations):  # 1, 2, ... while any seed has budget left
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
-            if args.anneal_lr:  # over the rollouts' iterations: a seed that its evaluations stop sooner ends above 0
+            if args.anneal_lr:
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             batches = []
-            for run in runs:  # each seed's rollout and advantages, as alone (no pack rollout: seeds sit out, each its own guide horizon)
-                if run.stopped_at is not None:  # its budget is spent: it sits out (its last batch only fills the list)
-                    batches.append(run.batch)
-                    continue
-                rollout, run.next_obs = collect_rollout(run.envs, run.policy, run.rng, run.next_obs, args.num_steps, guide,
-                                                        run.curriculum.guide_steps, run.guided_count)
+            h = np.repeat([run.curriculum.guide_steps for run in runs], args.num_envs)  # each env's, its seed's
+            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, pack_rng, next_obs, args.num_steps, pack_guide, h, guided_count)
+            for run, (rollout, seed_next_obs) in budget.rollouts(pack_envs.split(pack_rollout, next_obs), batches):  # with budget left
                 run.stats = {"jsrl/guide_steps": run.curriculum.guide_steps, "jsrl/guide_share": rollout["guided"].mean()}
-                values, next_values = next_state_values(run.agent, rollout, run.next_obs)
+                values, next_values = next_state_values(run.agent, rollout, seed_next_obs)
                 rewards = rollout["rewards"] * args.reward_scale
                 run.check_finite("reward from the env", rewards, global_step)
                 dones = rollout["terminated"] | rollout["truncated"]
                 if run.normalize_reward:  # after any shaping: every method's learner sees one scale
                     rewards = run.normalize_reward(rewards, rollout["terminated"])
                 advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
-                for step, _, raw_return, length, guided_steps in rollout["episodes"]:
-                    # an episode the guide began is not the student's: logged apart, never as its return
-                    run.log_episode(global_step + (step + 1) * args.num_envs, raw_return, length, guided_steps,
-                                    tag="charts/guided_return" if guided_steps else "charts/episodic_return")
-                    run.own_returns += [] if guided_steps else [raw_return]
+                for step, _, raw_return, length, guided_steps in rollout["episodes"]:  # one the guide began is not the student's
+                    run.log_episode(global_step + (step + 1) * args.num_envs, raw_return, length, guided_steps, own=not guided_steps)
 
                 # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
                 b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
                 b_actions = torch.from_numpy(rollout["actions"].reshape(-1))
                 with torch.no_grad():
                     b_logprobs, _ = run.agent.log_prob_and_entropy(b_obs, b_actions)
-                batch = Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
-                              returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)))
-                student = torch.from_numpy(~rollout["guided"].reshape(-1))
-                if not student.all():  # the guide's steps are not the student's policy: out of the update (see the docstring)
-                    batch = Batch(*(field[student] for field in batch))  # none left: this seed has nothing to learn from
-                batches.append(batch)
-                run.batch = batch
+                batches.append(Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
+                                     returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1))))
+                if rollout["guided"].any():  # the guide's steps are not the student's policy: out of the update (see the docstring)
+                    batches[-1] = Batch(*(field[torch.from_numpy(~rollout["guided"].reshape(-1))] for field in batches[-1]))
                 run.stats["losses/explained_variance"] = explained_variance(values, returns)
             global_step += batch_size
 
-            # active: the seeds whose epochs go on (see --target-kl), those with budget left
-            record, active = UpdateRecord(), [s for s, run in enumerate(runs) if run.stopped_at is None]
+            record, active = UpdateRecord(), budget.active()  # active: the seeds whose epochs go on (see --target-kl), with budget left
             for epoch in range(args.update_epochs):
                 record.new_epoch()
                 shuffled = []
@@ -450,19 +428,14 @@ def main(args: Args):
 
             # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
             check_finite_seeds("weight", optimizer.flat, runs, global_step, "is the learning rate too large?")
-            for s, run in enumerate(runs):
-                if run.stopped_at is not None:
-                    continue
-                evaluations = len(run.curriculum.means)
-                if run.curriculum.guide_steps and global_step >= (evaluations + 1) * args.jsrl_eval_interval:
-                    combined, steps = evaluate_combined(run.curriculum_envs, evaluations, guide, run.policy, run.envs.normalize,
+            for s, run in budget.running():  # the seeds with budget left
+                k = len(run.curriculum.means)  # the curriculum's evaluations so far
+                if run.curriculum.guide_steps and global_step >= (k + 1) * args.jsrl_eval_interval:
+                    combined, steps = evaluate_combined(run.curriculum_envs, k, guide, run.policy, run.envs.normalize,
                                                         run.curriculum.guide_steps)
                     run.curriculum.update(combined)
-                    run.curriculum_env_steps += steps
-                    run.stats.update({"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": run.curriculum_env_steps})
-                final = global_step + run.curriculum_env_steps >= args.total_timesteps  # rollouts and evaluations: its budget
-                run.stats["jsrl/env_steps_spent"] = global_step + run.curriculum_env_steps
-                run.stopped_at = global_step if final else None
+                    run.stats.update({"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": budget.charge(run, steps)})
+                run.stats["jsrl/env_steps_spent"] = budget.spend(s, global_step)  # rollouts and evaluations: it may stop here
                 if record.seed(s) is None:  # every step was the guide's: no update
                     continue
                 mean_terms, logratio = record.seed(s)
@@ -471,30 +444,26 @@ def main(args: Args):
                     "charts/learning_rate": optimizer.lr, **{f"losses/{name}": value for name, value in mean_terms.items()},
                     "losses/approx_kl": approx_kl(logratio),
                     "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),
-                    **run.stats, "charts/SPS": int(sum(run.stopped_at or global_step for run in runs) / (time.time() - start_time))})
-            evaluating = [run for run in runs if run.stopped_at in (None, global_step)]  # not those stopped before this rollout
-            evaluate_runs(evaluating, global_step, final=[run.stopped_at == global_step for run in evaluating])  # stepped together
-            done = all(run.stopped_at is not None for run in runs)
-            if time.time() - last_print >= args.progress_interval or done:
+                    **run.stats, "charts/SPS": int(budget.rollout_steps(global_step) / (time.time() - start_time))})
+            budget.evaluate(global_step)  # every seed's episodes stepped together, but those that stopped before
+            if time.time() - last_print >= args.progress_interval or budget.done():
                 last_print = time.time()
-                print(progress_line(runs, global_step, num_iterations * batch_size, start_time, [run.own_returns for run in runs])
-                      + " (the episodes it acted alone) | guide h " + " ".join(str(run.curriculum.guide_steps) for run in runs), flush=True)
-            if done:
-                break
+                print(progress_line(runs, global_step, num_iterations * batch_size, start_time) + " (the episodes it acted alone) | guide h"
+                      + "".join(f" {run.curriculum.guide_steps}" for run in runs), flush=True)
     finally:  # a stopped run keeps what it logged
         close_runs(runs)
 
     seconds = time.time() - start_time
-    sps = int(sum(run.stopped_at for run in runs) / seconds)  # rollout env steps a second, every seed's own
+    sps = int(budget.rollout_steps(global_step) / seconds)  # rollout env steps a second, every seed's own
     for run in runs:
         if args.save_model:
             save_agent(os.path.join(run.run_dir, "agent.pt"), run.agent.actor,
                        dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=run.agent.hidden_sizes, seed=run.seed,
                             **(run.envs.stats() if args.norm_obs else {})))
         run.finish(dict(global_step=run.stopped_at, episodes=len(run.episode_log.returns),
-                        final_100_mean_return=float(np.mean(run.own_returns[-100:] or [np.nan])), sps=sps,
-                        seconds=seconds, seeds_in_process=len(runs), curriculum_env_steps=run.curriculum_env_steps, **made_by))
-    print(result_line(runs, [run.own_returns for run in runs]))
+                        final_100_mean_return=run.episode_log.recent_mean(), sps=sps, seconds=seconds, seeds_in_process=len(runs),
+                        curriculum_env_steps=run.charged, **made_by))
+    print(result_line(runs))
     return [run.run_dir for run in runs]
 
 

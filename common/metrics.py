@@ -93,7 +93,8 @@ class TrackedWriter:
 
 
 class EpisodeLog:
-    """Appends one row per finished episode to the run's episodes.csv (a new file: an old one is never truncated)."""
+    """Appends one row per finished episode to the run's episodes.csv (a new file: an old one is never truncated). returns:
+    every episode's raw return; own_returns: those of the episodes the student acted alone (all but those a guide began)."""
 
     def __init__(self, run_dir: str, extra_columns=()):
         os.makedirs(run_dir, exist_ok=True)
@@ -101,15 +102,17 @@ class EpisodeLog:
         self.file = create(os.path.join(run_dir, EPISODE_FILE), newline="")
         self.writer = csv.writer(self.file)
         self.writer.writerow(self.columns)
-        self.returns = []
+        self.returns, self.own_returns = [], []
 
-    def add(self, global_step: int, raw_return: float, length: int, *extra):
+    def add(self, global_step: int, raw_return: float, length: int, *extra, own: bool = True):
         self.returns.append(raw_return)
+        self.own_returns += [raw_return] if own else []
         self.writer.writerow([len(self.returns), global_step, f"{raw_return:.4f}", length, *(f"{x:.4f}" for x in extra)])
         self.file.flush()
 
     def recent_mean(self, n: int = 100) -> float:
-        return float(np.mean(self.returns[-n:])) if self.returns else float("nan")
+        """The mean raw return of the last n episodes the student acted alone (nan before any)."""
+        return float(np.mean(self.own_returns[-n:])) if self.own_returns else float("nan")
 
     def close(self):
         self.file.close()

@@ -6,7 +6,8 @@ holds the seeds' copies of one network as one network with a leading seed axis, 
 (baddbmm), so one minibatch step serves every seed. On these 64-64 nets a step is dominated by per-operation overhead,
 which the seeds then share. The seeds share no weights, so the gradient of the sum of their losses is each seed's own.
 Acting is shared the same way: one collect_rollout steps every seed's envs, one actor forward a step for all (PackEnvs),
-and the seeds' evaluation episodes step together (evaluate_runs).
+and the seeds' evaluation episodes step together (evaluate_runs). A method that spends env steps beside its rollouts (its
+own evaluations) keeps each seed to its budget with Budget: a seed whose budget is spent sits out while its pack goes on.
 
 A pack of one seed is the plain network itself: the run is bit for bit a solo run's (tested against the code before
 packs existed). In a pack of several, seed k's first rollout is its solo run's (same initial weights and RNG streams).
@@ -73,10 +74,11 @@ class SeedRun:
         """check_finite naming this seed when the process has several: all of them stop (a pack stops as a whole)."""
         check_finite(what, values, global_step, hint, self.seed, self.pack_size)
 
-    def log_episode(self, global_step: int, raw_return: float, length: int, *extra, tag: str = "charts/episodic_return"):
-        """A finished episode: a row of episodes.csv (extra: the script's own columns) and its raw return under tag."""
-        self.episode_log.add(global_step, raw_return, length, *extra)
-        self.writer.add_scalar(tag, raw_return, global_step)  # raw, never shaped
+    def log_episode(self, global_step: int, raw_return: float, length: int, *extra, own: bool = True):
+        """A finished episode: a row of episodes.csv (extra: the script's own columns) and its raw return, as the student's
+        (charts/episodic_return, EpisodeLog.own_returns) if it acted alone (own), else apart (charts/guided_return: a guide began it)."""
+        self.episode_log.add(global_step, raw_return, length, *extra, own=own)
+        self.writer.add_scalar("charts/episodic_return" if own else "charts/guided_return", raw_return, global_step)  # raw, never shaped
         self.writer.add_scalar("charts/episodic_length", length, global_step)
 
     def log_scalars(self, global_step: int, scalars: dict):
@@ -109,24 +111,24 @@ def start_runs(args, seeds, envs: list, extra_columns=()) -> list:
     return runs
 
 
-def progress_line(runs: list, global_step: int, total: int, start_time: float, recent=None) -> str:
+def progress_line(runs: list, global_step: int, total: int, start_time: float) -> str:
     """One line of progress over the seeds: steps of each, seed-steps a second, episodes and the mean raw return of the last
-    100 episodes (recent: each seed's list of returns to average, default its training episodes), averaged over the seeds."""
+    100 episodes the student acted alone (all but those a guide began), averaged over the seeds."""
     import time
 
     sps = int(global_step * len(runs) / (time.time() - start_time))
-    means = [float(np.mean(r[-100:])) if len(r) else np.nan for r in (recent or [run.episode_log.returns for run in runs])]
+    means = [run.episode_log.recent_mean() for run in runs]
     seeds = f" | seeds {len(runs)}" if len(runs) > 1 else ""
     return (f"step {global_step:>8}/{total} | SPS {sps:>5}{seeds} | episodes {sum(len(run.episode_log.returns) for run in runs):>5} "
             f"| mean raw return (last 100) {np.nanmean(means) if np.isfinite(means).any() else np.nan:8.1f}")
 
 
-def result_line(runs: list, recent=None) -> str:
+def result_line(runs: list) -> str:
     """A script's last line: what README ranks, the student alone's final return (deterministic, the mean of its last
     EVAL_WINDOW evaluations; sampled beside it), and the training return (the mean raw return of its last 100 training
-    episodes; recent: each seed's returns to average, as progress_line's); a pack's the mean over its seeds."""
+    episodes it acted alone, as progress_line's); a pack's the mean over its seeds."""
     summaries = [run.evaluator.summary() for run in runs]
-    recent = recent or [run.episode_log.returns for run in runs]
+    recent = [run.episode_log.own_returns for run in runs]
     training = np.nanmean([np.mean(r[-100:]) for r in recent if len(r)]) if any(len(r) for r in recent) else np.nan
     over = f", the mean over {len(runs)} seeds" if len(runs) > 1 else ""
     if summaries[0]["eval_final_return"] is None:
@@ -167,12 +169,27 @@ class PackEnvs:
         self.seed_envs, self.per_seed = seed_envs, seed_envs[0].num_envs
         self.num_envs, self.single_action_space = len(seed_envs) * self.per_seed, seed_envs[0].single_action_space
         self.raw_obs = np.concatenate([envs.raw_obs for envs in seed_envs])
+        self.out = set()  # the seeds that sit out (sit_out)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Each env's steps so far in its episode."""
+        return np.concatenate([envs.lengths for envs in self.seed_envs])
+
+    def sit_out(self, s: int):
+        """Seed s's envs are stepped no more (its budget is spent): from now on zeros stand for its observations and rewards,
+        and it ends no episode; its envs, and their observation statistics, stay as they were."""
+        self.out.add(s)
+
+    def _idle(self, envs):
+        n, obs = envs.num_envs, np.zeros((envs.num_envs, envs.obs_dim), np.float32)
+        return obs, np.zeros(n, np.float32), np.zeros(n, bool), np.zeros(n, bool), None, []
 
     def step(self, actions: np.ndarray):
         """SameStepEnvs.step of every seed's envs, joined; an episode's env index is its place in the pack. final_obs of a seed
         none of whose episodes ended is zeros, as its own collect_rollout leaves it."""
         n = self.per_seed
-        steps = [envs.step(actions[s * n:(s + 1) * n]) for s, envs in enumerate(self.seed_envs)]
+        steps = [self._idle(envs) if s in self.out else envs.step(actions[s * n:(s + 1) * n]) for s, envs in enumerate(self.seed_envs)]
         next_obs, rewards, terminated, truncated = (np.concatenate(field) for field in list(zip(*steps))[:4])
         self.raw_obs = np.concatenate([envs.raw_obs for envs in self.seed_envs])
         final_obs = self.raw_final_obs = None
@@ -216,6 +233,70 @@ def pack_policy(actor: nn.Module, seeds: int):
     (BLAS rounds a row by the row count, so this keeps its actions bit for bit). Views the live weights."""
     net = NumpyMLP(actor)
     return lambda obs: net(obs.reshape(seeds, -1, obs.shape[-1])).reshape(len(obs), -1)
+
+
+class Budget:
+    """Each seed's budget of env steps (total) in a pack whose method spends env steps beside its rollouts (evaluations it
+    decides by, say: charge() adds them to run.charged). A seed stops at the first update where its rollouts and those reach
+    the budget (run.stopped_at: its rollout steps then) and sits out while its pack goes on: its envs are stepped no more
+    (PackEnvs.sit_out), and it has no batch (None), no update, no logging and no evaluation after the final one where it
+    stopped. Each seed counts its own steps; an annealed learning rate follows the pack's iterations (one that stops
+    sooner ends above 0)."""
+
+    def __init__(self, runs: list, total: int, pack_envs: PackEnvs):
+        self.runs, self.total, self.pack_envs = runs, total, pack_envs
+        for run in runs:
+            run.stopped_at, run.charged = None, 0
+
+    def iterations(self, num_iterations: int):
+        """1 .. num_iterations, while any seed has budget left."""
+        for iteration in range(1, num_iterations + 1):
+            if self.done():
+                return
+            yield iteration
+
+    def active(self) -> list:
+        """The seeds (their places in the pack) with budget left."""
+        return [s for s, run in enumerate(self.runs) if run.stopped_at is None]
+
+    def running(self) -> list:
+        """(s, run) of each seed with budget left."""
+        return [(s, self.runs[s]) for s in self.active()]
+
+    def rollouts(self, parts: list, batches: list):
+        """(run, its part) of each seed with budget left, of PackEnvs.split's parts; None goes to batches for each one sitting
+        out, in its place (the loop appends the batch of each seed it gets)."""
+        for run, part in zip(self.runs, parts):
+            if run.stopped_at is None:
+                yield run, part
+            else:
+                batches.append(None)
+
+    def charge(self, run, env_steps: int) -> int:
+        """env_steps more spent by run beside its rollouts; returns all it was charged."""
+        run.charged += env_steps
+        return run.charged
+
+    def spend(self, s: int, global_step: int) -> int:
+        """After seed s's update at global_step, its rollout steps: the env steps it has spent, rollouts and charges; it stops
+        here if they reach its budget."""
+        run = self.runs[s]
+        if global_step + run.charged >= self.total:
+            run.stopped_at = global_step
+            self.pack_envs.sit_out(s)
+        return global_step + run.charged
+
+    def evaluate(self, global_step: int):
+        """The student evaluations of the seeds updated at global_step (evaluate_runs), final for those that stopped there."""
+        evaluating = [run for run in self.runs if run.stopped_at in (None, global_step)]
+        evaluate_runs(evaluating, global_step, final=[run.stopped_at == global_step for run in evaluating])
+
+    def done(self) -> bool:
+        return all(run.stopped_at is not None for run in self.runs)
+
+    def rollout_steps(self, global_step: int) -> int:
+        """The rollout env steps of every seed so far, each its own (global_step, or where it stopped)."""
+        return sum(run.stopped_at or global_step for run in self.runs)
 
 
 class Step(NamedTuple):
@@ -267,13 +348,14 @@ class SeedPack:
 
     def minibatches(self, batches: list, size: int, active=None):
         """Minibatch j of every seed, in order, as Steps. batches: each seed's shuffled batch (fields of length n_s, the
-        same tuple type for all); active: the seeds still updating (all by default). With equal lengths every step is one
-        stacked call. Otherwise a seed without a full minibatch j (a shorter batch, or stopped) takes part with another
-        seed's data and is not stepped, and a seed's last, shorter minibatch is a step of its own network. A step of one
-        seed's own network has no seed axis: with one seed every step is exactly a solo run's."""
+        same tuple type for all; None for one not active); active: the seeds still updating (all by default). With equal
+        lengths every step is one stacked call. Otherwise a seed without a full minibatch j (a shorter batch, or stopped)
+        takes part with another seed's data and is not stepped, and a seed's last, shorter minibatch is a step of its own
+        network. A step of one seed's own network has no seed axis: with one seed every step is exactly a solo run's."""
         active = list(range(self.size)) if active is None else list(active)
-        lengths = [len(b[0]) for b in batches]
-        kind = type(batches[0])
+        lengths = [0 if b is None else len(b[0]) for b in batches]
+        first = next(b for b in batches if b is not None)
+        kind = type(first)
 
         def own(s, start, stop):  # seed s's minibatch, through its own network
             return Step(self.modules[s], kind(*(f[start:stop] for f in batches[s])), [s], [None])
@@ -288,7 +370,7 @@ class SeedPack:
             if len(full) > 1:
                 stand_in = full[0]  # whose data a seed without a full minibatch j computes on, unstepped
                 mb = kind(*(torch.stack([batches[s if s in full else stand_in][k][start:start + size] for s in range(self.size)])
-                            for k in range(len(batches[0]))))
+                            for k in range(len(first))))
                 yield Step(self.stacked, mb, full, full)
             elif full:
                 yield own(full[0], start, start + size)

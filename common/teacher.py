@@ -49,6 +49,14 @@ REQUIRED_META = {**NETWORK_META, "total_timesteps": int, "seed": int}
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 
 
+def mean_test_length(meta: dict, path: str) -> int:
+    """The mean length of the teacher's test episodes (its test's env steps over its episodes); UserError in one line if it
+    records none."""
+    if "cost" not in meta:
+        raise UserError(f"{path} does not record its test episodes' length: give --guide-steps")
+    return round(meta["cost"]["test_env_steps"] / meta["evaluation"]["episodes"])
+
+
 class QNetwork(nn.Module):
     """Observation -> one Q-value per discrete action (a ReLU MLP, as DQN uses, or a Tanh one)."""
 
