@@ -6,9 +6,9 @@ annealing, no value clipping); each is a flag.
 
 The guide (the same frozen DQN PRM reads) acts the first h steps of every episode, the student the rest: h steps down from
 --guide-steps to 0 by JSRL's curriculum (JumpStartCurriculum, on evaluations of the combined policy paid out of the budget:
-common.seeds.Budget). Guided steps enter no loss (the guide acts only at an episode's start, so the student's steps stay
-on-policy); episodes the guide began are logged apart (charts/guided_return): the student alone (eval.csv) is the score.
---guide-steps 0 is ppo_baseline.py.
+common.seeds.Budget), or is drawn in 0..--guide-steps as each episode begins (--jsrl-strategy random, no evaluations). Guided
+steps enter no loss (the guide acts only at an episode's start, so the student's steps stay on-policy); episodes the guide
+began are logged apart (charts/guided_return): the student alone (eval.csv) is the score. --guide-steps 0 is ppo_baseline.py.
 
     python ppo_jsrl.py --seed 42
     tensorboard --logdir runs
@@ -36,7 +36,8 @@ from common.seeds import (Budget, PackEnvs, PackRNG, SeedPack, UpdateRecord, che
                           result_line, run_seeds, start_runs)
 from common.teacher import find_teacher, load_teacher, mean_test_length
 
-JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations: held out from training's and the student's
+JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations' env seeds (see --jsrl-eval-episodes)
+JSRL_RANDOM_STREAM = 5_000_000  # --jsrl-strategy random draws h from np.random.default_rng([seed, this]), a stream of the seed's own
 
 
 @dataclass
@@ -127,6 +128,8 @@ class Args:
     """teacher file (made by train_teacher.py); its greedy policy is the guide; default teachers/{env_id}.pt"""
     guide_steps: int | None = None
     """the guide's horizon h at the start; default the teacher's mean test episode length; 0 = ppo_baseline.py exactly"""
+    jsrl_strategy: Literal["curriculum", "random"] = "curriculum"
+    """curriculum: h steps down by JSRL's rule; random: each episode's h drawn uniformly in 0..--guide-steps, no evaluations"""
     curriculum_stages: int = 10
     """h steps down from --guide-steps to 0 in this many equal stages"""
     jsrl_window: int = 3
@@ -136,7 +139,8 @@ class Args:
     jsrl_eval_interval: int = 4096
     """rollout env steps between two evaluations of the combined policy (paid out of the budget: neither the paper nor SB3 jsrl do)"""
     jsrl_eval_episodes: int = 10
-    """episodes of each evaluation of the combined policy (env seeds 4,000,000 + ..., held out from training's)"""
+    """episodes of each evaluation of the combined policy, the k-th's env seeds 2**32 * (seed + 1) + 4,000,000 + k * episodes + i:
+    the run seed's own, above any run seed (< 2**32), training's env seeds (seed + i) and the student alone's (3,000,000 + ...)"""
 
 
 class Batch(NamedTuple):
@@ -168,10 +172,10 @@ class Agent(nn.Module):
         return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
 
-def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, guide, guide_steps, guided_count):
+def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, guide, guide_steps, guided_count, redraw=None):
     """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy), but for guide's greedy action in
-    the first guide_steps (h: one, or each env's) steps of each episode (marked in rollout["guided"]). guided_count: each env's
-    guided steps so far in its episode (in place), the fifth field of an episode that ends.
+    the first guide_steps (h: one, or each env's; redraw(i) gives env i's for the episode it begins) steps of each episode (marked
+    in rollout["guided"], each step's h in ["guide_steps"]). guided_count: each env's guided steps so far (in place), fifth in episodes.
 
     Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
     truncated and final_obs (the true next observation where an episode ended, for bootstrapping), raw_obs and
@@ -186,13 +190,13 @@ def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, gui
     rewards = np.zeros((num_steps, num_envs), np.float32)
     terminated = np.zeros((num_steps, num_envs), bool)
     truncated = np.zeros((num_steps, num_envs), bool)
-    guided = np.zeros((num_steps, num_envs), bool)
+    guided, guide_h = np.zeros((num_steps, num_envs), bool), np.zeros((num_steps, num_envs), np.int64)
     episodes = []
     gumbel_noise = rng.gumbel(size=(num_steps, num_envs, envs.single_action_space.n))  # one draw per rollout
     for step in range(num_steps):
         obs[step], raw_obs[step] = next_obs, envs.raw_obs
         actions[step] = sample_categorical(policy(next_obs), gumbel_noise[step])
-        guided[step] = envs.lengths < guide_steps  # the episode's first guide_steps steps are the guide's
+        guide_h[step], guided[step] = guide_steps, envs.lengths < guide_steps  # the episode's first guide_steps steps are the guide's
         if guided[step].any():
             actions[step] = np.where(guided[step], guide(envs.raw_obs).argmax(-1), actions[step])  # the teacher sees raw observations
             guided_count += guided[step]
@@ -202,8 +206,11 @@ def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, gui
             episodes += [(step, *episode, int(guided_count[episode[0]])) for episode in ended]
             for i, _, _ in ended:
                 guided_count[i] = 0
+                if redraw:
+                    guide_steps[i] = redraw(i)
     rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
-                   final_obs=final_obs, raw_obs=raw_obs, raw_final_obs=raw_final_obs, episodes=episodes, guided=guided)
+                   final_obs=final_obs, raw_obs=raw_obs, raw_final_obs=raw_final_obs, episodes=episodes, guided=guided,
+                   guide_steps=guide_h)
     return rollout, next_obs
 
 
@@ -292,13 +299,13 @@ class JumpStartCurriculum:
         self.best = max(self.best, moving)
 
 
-def evaluate_combined(envs: list, k: int, guide: NumpyMLP, policy: NumpyMLP, normalize, guide_steps: int):
-    """(mean raw return, env steps) of the k-th evaluation of the combined policy, an episode in each env (start states of
-    its own): the guide's greedy action for the first guide_steps steps (on the raw observation), then the student's."""
+def evaluate_combined(envs: list, first_seed: int, guide: NumpyMLP, policy: NumpyMLP, normalize, guide_steps: int):
+    """(mean raw return, env steps) of an evaluation of the combined policy, an episode in each env, env i reset with env seed
+    first_seed + i: the guide's greedy action for the first guide_steps steps (on the raw observation), then the student's."""
     def act(obs, lengths, _):
         return np.where(lengths < guide_steps, guide(obs).argmax(-1), policy(normalize(obs)).argmax(-1))
 
-    returns, lengths = run_episodes(envs, JSRL_EVAL_SEED_OFFSET + k * len(envs) + np.arange(len(envs)), act)
+    returns, lengths = run_episodes(envs, [first_seed + i for i in range(len(envs))], act)
     return float(returns.mean()), int(lengths.sum())
 
 
@@ -351,6 +358,9 @@ def main(args: Args):
     pack_actor = pack_policy(pack.stacked.actor, len(runs))
     guide, pack_guide = NumpyMLP(teacher.net), pack_policy(teacher.net, len(runs))  # the guide alone, and acting for every seed
     budget, guided_count = Budget(runs, args.total_timesteps, pack_envs), np.zeros(pack_envs.num_envs, np.int64)
+    rngs = [np.random.default_rng([seed, JSRL_RANDOM_STREAM]) for seed in seeds]  # --jsrl-strategy random: each seed's draws of h
+    redraw = (lambda i: int(rngs[i // args.num_envs].integers(guide_steps + 1))) if args.jsrl_strategy == "random" else None
+    h = np.array([redraw(i) for i in range(pack_envs.num_envs)]) if redraw else None  # env i's, uniform in 0..--guide-steps
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
@@ -360,10 +370,11 @@ def main(args: Args):
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             batches = []
-            h = np.repeat([run.curriculum.guide_steps for run in runs], args.num_envs)  # each env's, its seed's
-            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, pack_rng, next_obs, args.num_steps, pack_guide, h, guided_count)
+            h = h if redraw else np.repeat([run.curriculum.guide_steps for run in runs], args.num_envs)  # drawn, or its seed's stage
+            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, pack_rng, next_obs, args.num_steps, pack_guide, h, guided_count,
+                                                     redraw)  # every seed's
             for run, (rollout, seed_next_obs) in budget.rollouts(pack_envs.split(pack_rollout, next_obs), batches):  # with budget left
-                run.stats = {"jsrl/guide_steps": run.curriculum.guide_steps, "jsrl/guide_share": rollout["guided"].mean()}
+                run.stats = {"jsrl/guide_steps": rollout["guide_steps"].mean(), "jsrl/guide_share": rollout["guided"].mean()}
                 values, next_values = next_state_values(run.agent, rollout, seed_next_obs)
                 rewards = rollout["rewards"] * args.reward_scale
                 run.check_finite("reward from the env", rewards, global_step)
@@ -430,8 +441,9 @@ def main(args: Args):
             check_finite_seeds("weight", optimizer.flat, runs, global_step, "is the learning rate too large?")
             for s, run in budget.running():  # the seeds with budget left
                 k = len(run.curriculum.means)  # the curriculum's evaluations so far
-                if run.curriculum.guide_steps and global_step >= (k + 1) * args.jsrl_eval_interval:
-                    combined, steps = evaluate_combined(run.curriculum_envs, k, guide, run.policy, run.envs.normalize,
+                if redraw is None and run.curriculum.guide_steps and global_step >= (k + 1) * args.jsrl_eval_interval:
+                    first = 2**32 * (run.seed + 1) + JSRL_EVAL_SEED_OFFSET + k * args.jsrl_eval_episodes  # see --jsrl-eval-episodes
+                    combined, steps = evaluate_combined(run.curriculum_envs, first, guide, run.policy, run.envs.normalize,
                                                         run.curriculum.guide_steps)
                     run.curriculum.update(combined)
                     run.stats.update({"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": budget.charge(run, steps)})
@@ -449,7 +461,7 @@ def main(args: Args):
             if time.time() - last_print >= args.progress_interval or budget.done():
                 last_print = time.time()
                 print(progress_line(runs, global_step, num_iterations * batch_size, start_time) + " (the episodes it acted alone) | guide h"
-                      + "".join(f" {run.curriculum.guide_steps}" for run in runs), flush=True)
+                      + (f" random 0..{guide_steps}" if redraw else "".join(f" {run.curriculum.guide_steps}" for run in runs)), flush=True)
     finally:  # a stopped run keeps what it logged
         close_runs(runs)
 

@@ -158,6 +158,27 @@ def test_jsrls_curriculum_evaluations_are_paid_out_of_its_budget(tmp_path):
         assert read_episodes(run_dir)["global_step"].max() <= steps[-1]  # and nothing after
 
 
+def test_each_jsrl_seed_evaluates_its_curriculum_on_start_states_of_its_own(tmp_path, monkeypatch):
+    from common.evaluate import run_episodes
+
+    evaluations = []  # each curriculum evaluation's env seeds, in order: the first update's seed 3's, then seed 4's
+
+    def recording(envs, seeds, act):
+        evaluations.append(list(seeds))
+        return run_episodes(envs, seeds, act)
+
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    monkeypatch.setattr(ppo_jsrl, "run_episodes", recording)
+    ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "jsrl{seed}", seeds=(3, 4), teacher=str(teacher), guide_steps=20,
+                            jsrl_eval_interval=512, jsrl_eval_episodes=2, eval_interval=0))
+    seed3, seed4 = evaluations[:2]
+    assert seed3 == [2**32 * 4 + 4_000_000, 2**32 * 4 + 4_000_001] and seed4 == [2**32 * 5 + 4_000_000, 2**32 * 5 + 4_000_001]
+    env = gym.make("LunarLander-v3")
+    assert not np.array_equal(env.reset(seed=seed3[0])[0], env.reset(seed=seed4[0])[0])  # so their start states differ
+    assert min(seed3 + seed4) > 2**32 > PERIODIC_EVAL_SEED_OFFSET + 10**6  # none a run seed, a training or a student-alone one
+
+
 def test_a_jsrl_seed_whose_budget_is_spent_sits_out_while_its_pack_goes_on(tmp_path, monkeypatch):
     seeds = {}  # each seed's student policy, in the order the pack first evaluates them: seed 3's, then seed 4's
 

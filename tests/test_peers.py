@@ -15,7 +15,7 @@ from common.checkpoint import load_checkpoint
 from common.cli import UserError
 from common.env import SameStepEnvs
 from common.evaluate import read_evaluations
-from common.metrics import read_episodes
+from common.metrics import read_episodes, read_updates
 from common.teacher import load_teacher, save_teacher, score_range
 from tests.helpers import CounterEnv, script_modules, short_run, tiny_teacher  # noqa: F401  (CounterEnv registers Counter-v0)
 
@@ -135,6 +135,45 @@ def test_the_guide_acts_the_first_h_steps_of_each_episode_and_every_step_counts(
     assert [(length, guided) for _, _, _, length, guided in rollout["episodes"]] == [(5, 4), (3, 3)]
 
 
+def test_the_random_strategy_gives_each_episode_the_h_drawn_as_it_begins():
+    envs = SameStepEnvs("Counter-v0")  # episodes of 5 (truncated), 3 (terminated), 5, ... steps
+    draws, asked = iter([0, 4, 1]), []
+
+    def redraw(i):
+        asked.append(i)
+        return next(draws)
+
+    h = np.array([2])  # the first episode's
+    rollout, _ = ppo_jsrl.collect_rollout(envs, StudentAlwaysZero(), np.random.default_rng(0), envs.reset(seed=0), 15,
+                                          GuideAlwaysOne(), h, np.zeros(1, np.int64), redraw)
+    assert rollout["guide_steps"][:, 0].tolist() == [2] * 5 + [0] * 3 + [4] * 5 + [1] * 2 and asked == [0, 0, 0] and h[0] == 1
+    t = rollout["obs"][:, 0, 0]  # the step within its episode
+    assert rollout["guided"][:, 0].tolist() == (t < rollout["guide_steps"][:, 0]).tolist()
+    assert [(length, guided) for _, _, _, length, guided in rollout["episodes"]] == [(5, 2), (3, 0), (5, 4)]
+
+
+def test_jsrl_random_draws_h_in_0_to_h0_from_the_seeds_own_stream_and_never_evaluates(tmp_path, monkeypatch):
+    import json
+
+    def never(*_):
+        raise AssertionError("the random strategy evaluated the combined policy")
+
+    teacher = tmp_path / "teacher.pt"
+    tiny_teacher(teacher)
+    monkeypatch.setattr(ppo_jsrl, "evaluate_combined", never)
+    run_dir = ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "random", seed=3, teacher=str(teacher), guide_steps=20,
+                                      jsrl_strategy="random", jsrl_eval_interval=512, eval_interval=0))[0]
+    episodes = read_episodes(run_dir)
+    rng = np.random.default_rng([3, ppo_jsrl.JSRL_RANDOM_STREAM])  # one env: an h for its first episode, then one as each begins
+    draws = np.array([rng.integers(21) for _ in episodes["length"]])
+    assert len(set(draws)) > 3 and np.array_equal(episodes["guided_steps"], np.minimum(draws, episodes["length"]))
+    updates = read_updates(run_dir)
+    steps, spent = updates["jsrl/env_steps_spent"]
+    assert "jsrl/combined_return" not in updates and np.array_equal(steps, spent)  # no evaluation: nothing charged
+    assert json.load(open(f"{run_dir}/summary.json"))["curriculum_env_steps"] == 0
+    assert all(0 <= h <= 20 for h in updates["jsrl/guide_steps"][1])  # each rollout's mean h
+
+
 def test_the_curriculum_steps_down_by_jsrls_rule_with_its_best_kept_across_stages():
     curriculum = ppo_jsrl.JumpStartCurriculum(100, 4, window=2, tolerance=0.05)
     assert curriculum.levels == [100, 75, 50, 25, 0]
@@ -195,7 +234,7 @@ def test_default_guide_steps_are_the_teachers_mean_test_episode_length():
 
 
 @pytest.mark.parametrize("script, overrides", [(ppo_kickstart, dict(kick_coef=0.0)), (ppo_jsrl, dict(guide_steps=0)),
-                                              (ppo_hurl, dict(hurl_lambda0=1.0))])
+                                              (ppo_jsrl, dict(guide_steps=0, jsrl_strategy="random")), (ppo_hurl, dict(hurl_lambda0=1.0))])
 def test_the_method_switched_off_is_the_baseline_run_for_run(tmp_path, script, overrides):
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)

@@ -91,9 +91,13 @@ def test_a_packs_evaluations_step_together_and_write_what_seed_after_seed_wrote(
     assert before.returncode == 0 and now.returncode == 0, before.stderr + now.stderr
     last_steps = set()
     for seed in (3, 4, 5):
-        rows = (tmp_path / f"now{seed}" / "eval.csv").read_text()
-        assert rows.count("\n") > 1 + 2 * 3 and rows == (tmp_path / f"before{seed}" / "eval.csv").read_text()
-        last_steps.add(rows.splitlines()[-1].split(",")[0])
+        rows, old_rows = ((tmp_path / f"{name}{seed}" / "eval.csv").read_text().splitlines() for name in ("now", "before"))
+        last_steps.add(rows[-1].split(",")[0])
+        if script == "ppo_jsrl.py":  # its curriculum now evaluates each seed on start states of its own, not on the ones all seeds
+            # shared before: they cost otherwise, so a seed may stop elsewhere; the evaluations both made are alike
+            both = {row.split(",")[0] for row in rows} & {row.split(",")[0] for row in old_rows}
+            rows, old_rows = ([row for row in r if row.split(",")[0] in both] for r in (rows, old_rows))
+        assert len(rows) > 1 + 2 * 3 and rows == old_rows
     assert len(last_steps) == (2 if script == "ppo_jsrl.py" else 1)
 
 
