@@ -1,7 +1,6 @@
-"""PPO + a BC warm start: before ppo_baseline.py's PPO, the frozen teacher (PRM's DQN file, greedy on raw observations) plays
---bc-episodes episodes in each seed's own envs and the actor alone (not the critic) is fitted to its actions by cross-entropy.
-Its env steps are the student's budget (see --bc-episodes), its returns logged apart (bc/teacher_return, bc_* in summary.json):
-a reported return is always the student alone's. --bc-only scores the clone with no PPO; --bc-episodes 0 is ppo_baseline.py's.
+"""PPO + a BC warm start: the frozen teacher (PRM's DQN file, greedy on raw observations) plays --bc-episodes episodes in each
+seed's own envs out of its budget, the actor alone is fitted to its actions by cross-entropy, then ppo_baseline.py's PPO; the
+teacher's returns are logged apart (bc/*). --bc-only scores the clone with no PPO; --bc-episodes 0 is ppo_baseline.py's run.
 
 The paper's settings are Stable-Baselines3's PPO defaults, and everything the paper leaves out follows SB3
 too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, no LR
@@ -125,9 +124,7 @@ class Args:
     cut when the last ends); their env steps T_bc are the student's: PPO runs ceil((total_timesteps - T_bc) / (num_envs *
     num_steps)) iterations (none if T_bc >= total_timesteps), its global_step from T_bc; 0 = ppo_baseline.py exactly"""
     bc_epochs: int = 100
-    """passes of the cross-entropy fit over the teacher's steps, each shuffled from the seed's own torch generator (on LunarLander,
-    3 seeds: the defaults' clone of the shipped teacher agrees with it on 84% of its steps and scores ~270 greedy; 20 passes at
-    1e-3 in 64s: 68% and ~10)"""
+    """passes of the cross-entropy fit over the teacher's steps, each shuffled from the seed's own torch generator"""
     bc_lr: float = 3e-3
     """learning rate of the fit's Adam (torch's defaults otherwise)"""
     bc_minibatch_size: int = 256
@@ -286,7 +283,7 @@ def behaviour_clone(run, obs: torch.Tensor, actions: torch.Tensor, args: Args) -
                    bc_agreement=(logits.argmax(-1) == actions).float().mean().item())
         run.check_finite("BC loss", fit["bc_loss"], 0, "is --bc-lr too large?")
         for name, value in fit.items():
-            run.writer.add_scalar(name.replace("_", "/"), value, epoch)
+            run.writer.add_scalar(name.replace("_", "/"), value, epoch)  # TensorBoard only: updates.csv is PPO's updates
     return fit
 
 
@@ -348,9 +345,7 @@ def main(args: Args):
         run.iterations = 0 if args.bc_only else max(0, -(-(args.total_timesteps - run.bc_steps) // batch_size))
     last = max(run.iterations for run in runs)
     # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
-    for run in runs:  # past the teacher's episodes, a fresh one
-        run.next_obs = run.envs.reset(seed=None if args.bc_episodes else run.seed)
-    next_obs = np.concatenate([run.next_obs for run in runs])
+    next_obs = np.concatenate([run.envs.reset(seed=None if args.bc_episodes else run.seed) for run in runs])  # past the teacher's
     pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
     pack_actor = pack_policy(pack.stacked.actor, len(runs))
     global_step, start_time, last_print = 0, time.time(), 0.0
@@ -361,18 +356,19 @@ def main(args: Args):
                 evaluate_runs([run], run.bc_steps, final=True)
         for iteration in range(1, last + 1):
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
-            if args.anneal_lr:  # over the baseline's iterations: every seed's schedule alike (one with fewer stops above 0)
+            if args.anneal_lr:
                 optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
             batches = []
             going = [run for run in runs if iteration <= run.iterations]  # a seed whose teacher took more steps stops sooner
-            if len(going) == len(runs):
-                pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, pack_rng, next_obs, args.num_steps)  # every seed's
-                parts = pack_envs.split(pack_rollout, next_obs)
-            else:  # the others sit out: each seed still going rolls out alone, the rollout the pack gives it (see PackEnvs)
-                parts = [collect_rollout(run.envs, run.policy, run.rng, run.next_obs, args.num_steps) for run in going]
-            for run, (rollout, seed_next_obs) in zip(going, parts):  # each seed's advantages, as alone
-                run.stats, run.next_obs = {}, seed_next_obs  # this update's scalars of the seed, logged with its losses
+            for s in (s for s, run in enumerate(runs) if run not in going):
+                pack_envs.sit_out(s)  # its budget spent: its envs are stepped no more, it has no batch (None)
+            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, pack_rng, next_obs, args.num_steps)  # every seed's
+            for run, (rollout, seed_next_obs) in zip(runs, pack_envs.split(pack_rollout, next_obs)):  # each seed's advantages, as alone
+                if run not in going:
+                    batches.append(None)
+                    continue
+                run.stats = {}  # this update's scalars of the seed, logged with its losses
                 values, next_values = next_state_values(run.agent, rollout, seed_next_obs)
                 rewards = rollout["rewards"] * args.reward_scale
                 run.check_finite("reward from the env", rewards, global_step)
@@ -392,7 +388,6 @@ def main(args: Args):
                                      returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1))))
                 run.stats["losses/explained_variance"] = explained_variance(values, returns)
             global_step += batch_size
-            batches = [batches[going.index(run)] if run in going else batches[0] for run in runs]  # one sitting out: never stepped
 
             record, active = UpdateRecord(), [runs.index(run) for run in going]  # active: the seeds whose epochs go on (see --target-kl)
             for epoch in range(args.update_epochs):
