@@ -9,6 +9,6 @@ def pytest_runtest_logreport(report):
     """With STEPSCORER_SKIPPED set to a file, each skipped test's id is appended to it: .ci/run runs README's test command with
     no extras installed, then installs them and reruns exactly the tests that skipped (pytest @file)."""
     path = os.environ.get("STEPSCORER_SKIPPED")
-    if path and report.skipped:
+    if path and report.skipped and "PYTEST_XDIST_WORKER" not in os.environ:  # once, by pytest-xdist's controller
         with open(path, "a") as f:
             f.write(report.nodeid + "\n")

@@ -441,6 +441,7 @@ def free_port():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray cluster at a time (pytest -n: the same test process)
 def test_grid_on_a_local_ray_cluster_gathers_the_episode_files(tmp_path):
     pytest.importorskip("ray")
     ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")

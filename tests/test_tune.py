@@ -296,6 +296,7 @@ def test_sigterm_stops_the_running_trial_and_its_run_within_seconds(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray cluster at a time (pytest -n: the same test process)
 def test_the_ray_tune_path_runs_trials_through_optuna_search_on_a_local_ray_cluster(tmp_path):
     pytest.importorskip("ray.tune")
     optuna = pytest.importorskip("optuna")
