@@ -47,7 +47,7 @@ from common.sb3_import import import_dqn
 from common.outputs import write_json
 from common.seeds import close_runs, evaluate_runs, progress_line, result_line, start_runs
 from common.teacher import QNetwork, check_overwrite, find_teacher, load_teacher, save_teacher, teacher_json
-from ppo_jsrl import JumpStartCurriculum, evaluate_combined
+from ppo_jsrl import JSRL_EVAL_SEED_OFFSET, JumpStartCurriculum, evaluate_combined
 
 # The random strategy's draws of h: a stream of their own (seeded [seed, this]), apart from training's.
 GUIDE_STEPS_SEED = 5_000_000
@@ -308,7 +308,6 @@ def main(args: Args):
                                      args.jsrl_tolerance)  # at 0 (random strategy, or --guide-steps 0) it evaluates nothing
     curriculum_envs, curriculum_env_steps = SameStepEnvs(args.env_id, args.jsrl_eval_episodes).envs, 0  # plain gym envs
     h_rng = np.random.default_rng([args.seed, GUIDE_STEPS_SEED])  # the random strategy's h: training draws none of it
-    own_returns = []  # of the episodes the student acted alone: the only training returns shown as its
 
     obs = envs.reset(seed=args.seed)
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
@@ -328,9 +327,7 @@ def main(args: Args):
             # bootstrap past a truncation: store the true final observation and "not terminated"
             buffer.add(obs, next_obs if ended_obs is None else ended_obs, actions, rewards, terminated)
             for _, raw_return, length in ended:
-                run.log_episode(global_step, raw_return, length, min(h, length),  # the guide took its first h steps
-                                tag="charts/guided_return" if h else "charts/episodic_return")
-                own_returns += [] if h else [raw_return]  # an episode the guide began is not the student's: never its return
+                run.log_episode(global_step, raw_return, length, min(h, length), own=not h)  # one the guide began is not the student's
                 writer.add_scalar("charts/epsilon", epsilon, global_step)
             obs = next_obs
 
@@ -354,8 +351,8 @@ def main(args: Args):
                 target_network.load_state_dict(q_network.state_dict())
 
             if curriculum.guide_steps and global_step >= (len(curriculum.means) + 1) * args.jsrl_eval_interval:
-                combined, steps = evaluate_combined(curriculum_envs, len(curriculum.means), guide, acting_q, envs.normalize,
-                                                    curriculum.guide_steps)
+                first = 2**32 * (args.seed + 1) + JSRL_EVAL_SEED_OFFSET + len(curriculum.means) * args.jsrl_eval_episodes  # as ppo_jsrl's
+                combined, steps = evaluate_combined(curriculum_envs, first, guide, acting_q, envs.normalize, curriculum.guide_steps)
                 curriculum.update(combined)
                 curriculum_env_steps += steps
                 run.log_scalars(global_step, {"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": curriculum_env_steps,
@@ -380,7 +377,7 @@ def main(args: Args):
                 print(snapshot_line(global_step, snapshots[global_step], meta), flush=True)
             if time.time() - last_print >= args.progress_interval or final:
                 last_print = time.time()
-                print(progress_line(runs, global_step, args.total_timesteps, start_time, [own_returns]), flush=True)
+                print(progress_line(runs, global_step, args.total_timesteps, start_time), flush=True)
             if final:
                 break
     finally:  # a stopped run keeps what it logged
@@ -397,9 +394,9 @@ def main(args: Args):
                          chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
     evaluation, cost = meta["evaluation"], meta["cost"]
     run.finish(dict(teacher=save_path, snapshots=snapshots, **meta, global_step=global_step, episodes=len(run.episode_log.returns),
-                    final_100_mean_return=float(np.mean(own_returns[-100:] or [np.nan])), seconds=train_seconds,
+                    final_100_mean_return=run.episode_log.recent_mean(), seconds=train_seconds,
                     curriculum_env_steps=curriculum_env_steps))
-    print(result_line(runs, [own_returns]))
+    print(result_line(runs))
     print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
           f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
           f"cost {cost['env_steps']:,} env steps in all")
