@@ -36,12 +36,15 @@ METHODS = {
     "hurl": Method("HuRL, h(s) = max_a Q(s,a)", ("ppo_hurl.py",), True),
     "bc": Method("BC warm-start, then PPO", ("ppo_bc.py",), True),
     "bc-only": Method("BC alone (the clone, no PPO)", ("ppo_bc.py", "--bc-only"), True),
+    "dqn": Method("DQN alone (JSRL's off-policy learner, no guide)", ("dqn_jsrl.py", "--guide-steps", "0"), False),
+    "dqn-jsrl": Method("JSRL on DQN (the guide's steps in its replay buffer)", ("dqn_jsrl.py",), True, teacher_acts=True),
     "qdagger": Method("Kickstarting, QDagger's schedule", ("ppo_kickstart.py", "--kick-schedule", "qdagger"), True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
 DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
           "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
+          "dqn": "navy", "dqn-jsrl": "crimson",
           "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py",
