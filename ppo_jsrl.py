@@ -172,7 +172,7 @@ class Agent(nn.Module):
         return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
 
-def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, guide, guide_steps, guided_count, redraw=None):
+def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, guide=None, guide_steps=0, guided_count=None, redraw=None):
     """Step the envs num_steps times, sampling actions from policy (the actor's logits, in numpy), but for guide's greedy action in
     the first guide_steps (h: one, or each env's; redraw(i) gives env i's for the episode it begins) steps of each episode (marked
     in rollout["guided"], each step's h in ["guide_steps"]). guided_count: each env's guided steps so far (in place), fifth in episodes.
@@ -190,6 +190,7 @@ def collect_rollout(envs, policy, rng, next_obs: np.ndarray, num_steps: int, gui
     rewards = np.zeros((num_steps, num_envs), np.float32)
     terminated = np.zeros((num_steps, num_envs), bool)
     truncated = np.zeros((num_steps, num_envs), bool)
+    guided_count = np.zeros(num_envs, np.int64) if guided_count is None else guided_count
     guided, guide_h = np.zeros((num_steps, num_envs), bool), np.zeros((num_steps, num_envs), np.int64)
     episodes = []
     gumbel_noise = rng.gumbel(size=(num_steps, num_envs, envs.single_action_space.n))  # one draw per rollout

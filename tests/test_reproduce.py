@@ -36,7 +36,7 @@ def suite_args(suite="paper", **overrides):
 def test_the_tuning_suite_scores_every_default_and_tuned_cell_again_at_its_confirmation_seeds(capsys):
     args = suite_args("tuning", confirmation_seeds=suites.CONFIRMATION_SEEDS)
     cells = suites.plan_cells(args)
-    assert len(cells) == 2 * len(args.methods)  # each method's default and its tuned cell
+    assert len(cells) == len(args.methods) + len(args.tuned)  # each method's default and its tuned cell
     for cell in cells:
         assert suites.cell_seeds(cell, args.seeds) == list(suites.SEEDS) + list(suites.CONFIRMATION_SEEDS)
     assert not set(suites.CONFIRMATION_SEEDS) & (set(suites.SEEDS) | set(suites.TUNING_SEEDS))

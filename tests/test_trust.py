@@ -115,12 +115,12 @@ def test_a_teachers_first_progress_line_shows_no_nan_or_infinity():
 
     class NoEpisodes(EpisodeLog):
         def __init__(self):
-            self.returns = []
+            self.returns = self.own_returns = []
 
     line = teacher_progress_line(1, 1000, time.time() - 1, NoEpisodes(), {"mean_return": -np.inf, "global_step": 0})
     assert "nan" not in line and "inf" not in line and line.endswith("mean raw return (last 100)  none yet | best validation none yet")
     episodes = NoEpisodes()
-    episodes.returns = [-100.0, -50.0]
+    episodes.returns = episodes.own_returns = [-100.0, -50.0]
     line = teacher_progress_line(2, 1000, time.time() - 1, episodes, {"mean_return": 12.5, "global_step": 500})
     assert line.endswith("mean raw return (last 100)    -75.0 | best validation    12.5 at 500")
 

@@ -45,7 +45,8 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     import reproduce
     from experiments import studies, suites
 
-    best = {"prm": {"alpha": 2.5}, "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
+    best = {"ppo": {"learning-rate": 1e-3, "ent-coef": 0.02}, "prm": {"alpha": 2.5},
+            "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
             "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
@@ -55,18 +56,18 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     args = cli.parse_args(reproduce.Args, ["--suite", "tuning", "--out-dir", str(tmp_path), "--report-only"])
     reproduce.check_args(args)
     cells = suites.plan_cells(args)
-    assert [c.key for c in cells[:3]] == ["prm", "kickstart", "jsrl"]  # the defaults: the paper suite's runs
-    for method, cell in zip(best, cells[3:]):
+    assert [c.key for c in cells[:4]] == ["ppo", "prm", "kickstart", "jsrl"]  # the defaults: the paper suite's runs
+    for method, cell in zip(best, cells[4:]):
         plan = dict(method=method, env_id="LunarLander-v3", steps=200_000, seeds=[7], extra=[])
         assert cell.command(7) == tune.trial_command(plan, best[method], [7]) and cell.label.endswith(", tuned")
-    assert cells[3].alpha == 2.5 and "--kick-coef" in cells[4].command(7)
+    assert cells[5].alpha == 2.5 and "--kick-coef" in cells[6].command(7) and "--learning-rate" in cells[4].command(7)
     narrower = {"best": {"params": {"jsrl-tolerance": 0.1}}, "trials": [{"params": {"jsrl-tolerance": 0.1}}], "plan": plan}
     (tmp_path / "jsrl.json").write_text(json.dumps(narrower))  # a study of another space than today's is not today's tuned config
     with pytest.raises(cli.UserError, match="jsrl.json searched jsrl-tolerance, not today's space of jsrl"):
         studies.load_tuned(args)
     (tmp_path / "jsrl.json").write_text(json.dumps({"best": {"params": best["jsrl"]}, "trials": [{"params": best["jsrl"]}] * 2,
                                                     "plan": plan}))
-    with pytest.raises(cli.UserError, match="differ in trials, seeds, steps or task: prm: 1 trials.*jsrl: 2 trials"):
+    with pytest.raises(cli.UserError, match="differ in trials, seeds, steps or task: ppo: 1 trials.*jsrl: 2 trials"):
         studies.load_tuned(args)
     os.remove(tmp_path / "jsrl.json")
     with pytest.raises(cli.UserError, match="jsrl.json is missing: python tune.py --method jsrl"):
