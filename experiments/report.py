@@ -18,7 +18,7 @@ from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
 from experiments.suites import ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, suite_home, task_threshold
-from experiments.tables import fmt_comparison, fmt_p
+from experiments.tables import fmt_stats, fmt_comparison, fmt_p
 
 
 @dataclass
@@ -120,6 +120,7 @@ def fill(lines: list, ctx: Context) -> list:
             item = ctx.family.items[int(value[1:-1])]
             ctx.values[key + ":word"] = ("is not distinguishable from" if item["p_holm"] >= 0.05
                                          else "ends above" if item["poi"] > 0.5 else "ends below")
+            ctx.values[key + ":stats"] = fmt_stats(item)  # its numbers, beside the word
         if isinstance(value, str):
             ctx.values[key] = re.sub(r"⟦(\d+)⟧", replace, value)
     return [re.sub(r"⟦(\d+)⟧", replace, line) for line in lines]

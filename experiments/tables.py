@@ -62,9 +62,14 @@ def fmt_rate(rate: float | None) -> str:
 def fmt_comparison(item: dict, alpha: float = 0.05) -> str:
     """P(X > Y) [CI], the exact p and its Holm-adjusted value. Unless the adjusted p is below alpha the pair is said to be
     not distinguishable: the data fail to tell them apart, which is not evidence that they are alike."""
-    low, high = item["ci"]
-    core = f"P = {item['poi']:.2f} {fmt_ci(low, high)}, p = {fmt_p(item['p'])} (Holm {fmt_p(item['p_holm'])})"
+    core = fmt_stats(item)
     return core if item["p_holm"] < alpha else f"not distinguishable ({core})"
+
+
+def fmt_stats(item: dict) -> str:
+    """A comparison's numbers alone, P(X > Y) [CI], the exact p and its Holm-adjusted value: beside a verdict's own words."""
+    low, high = item["ci"]
+    return f"P = {item['poi']:.2f} {fmt_ci(low, high)}, p = {fmt_p(item['p'])} (Holm {fmt_p(item['p_holm'])})"
 
 
 def verdict(item: dict, x: str, y: str, alpha: float = 0.05) -> str:
