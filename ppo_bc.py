@@ -1,6 +1,7 @@
 """PPO + a BC warm start: the frozen teacher (PRM's DQN file, greedy on raw observations) plays --bc-episodes episodes in each
-seed's own envs out of its budget, the actor alone is fitted to its actions by cross-entropy, then ppo_baseline.py's PPO; the
-teacher's returns are logged apart (bc/*). --bc-only scores the clone with no PPO; --bc-episodes 0 is ppo_baseline.py's run.
+seed's own envs out of its budget, the actor alone is fitted to its actions by cross-entropy (the critic starts untrained), then
+ppo_baseline.py's PPO; the teacher's returns are logged apart (bc/*). --bc-only scores the clone with no PPO; --bc-episodes 0 is
+ppo_baseline.py's run.
 
 The paper's settings are Stable-Baselines3's PPO defaults, and everything the paper leaves out follows SB3
 too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, no LR
@@ -29,7 +30,6 @@ from common.evaluate import save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
                           progress_line, result_line, run_seeds, start_runs)
-from common.metrics import EVAL_WINDOW
 from common.teacher import find_teacher, load_teacher
 
 
@@ -130,7 +130,8 @@ class Args:
     bc_minibatch_size: int = 256
     """teacher steps per minibatch of the fit"""
     bc_only: bool = False
-    """no PPO: the clone's student-alone evaluation (eval.csv, summary.json) right after the fit, and the run ends"""
+    """no PPO: the clone is evaluated alone on a full run's schedule (eval.csv, summary.json: its steps, its start states), and the
+    run ends"""
 
 
 class Batch(NamedTuple):
@@ -351,9 +352,9 @@ def main(args: Args):
     global_step, start_time, last_print = 0, time.time(), 0.0
 
     try:
-        for run in (run for run in runs if not run.iterations):  # the clone is all it has (--bc-only): as many start states as
-            for _ in range(EVAL_WINDOW):  # a final return of PPO's reads, EVAL_WINDOW evaluations at its one step
-                evaluate_runs([run], run.bc_steps, final=True)
+        for run in (run for run in runs if not run.iterations):  # the clone is all it has (--bc-only): evaluated as a full run
+            for k in range(1, num_iterations + 1):  # is, at its steps and on its start states, as every run it is ranked with
+                evaluate_runs([run], k * batch_size, final=k == num_iterations)
         for iteration in range(1, last + 1):
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             if args.anneal_lr:

@@ -146,7 +146,8 @@ def run_metrics(run: Run, runs_dir: str, args, teacher_cost: int) -> dict:
     solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, threshold, args.window)
     extra_steps = int(summary.get("curriculum_env_steps", 0))  # JSRL's evaluations of the combined policy
     alone = student_alone_metrics(folder, student_steps, threshold)
-    alone["eval_first_read_out"] = EVAL_WINDOW * EVAL_INTERVAL
+    steps = sorted(read_evaluations(folder))  # the first step a final return can be read at: its EVAL_WINDOW-th evaluation's
+    alone["eval_first_read_out"] = steps[EVAL_WINDOW - 1] if len(steps) >= EVAL_WINDOW else EVAL_WINDOW * EVAL_INTERVAL
     if extra_steps:  # JSRL's times in the env steps it had spent, its curriculum's evaluations too, as its budget counts them
         curriculum = read_updates(folder)["jsrl/curriculum_env_steps"]
         for key in ("eval_steps_to_solve", "eval_first_read_out"):

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+import ppo_baseline
 import ppo_bc
 from common.checkpoint import load_checkpoint
 from common.env import NormalizeObservation, SameStepEnvs
 from common.evaluate import load_agent_actor, read_evaluations
-from common.metrics import EVAL_WINDOW, read_episodes, read_updates
+from common.metrics import read_episodes, read_updates
 from common.networks import NumpyMLP
 from tests.helpers import CounterEnv, run_in_process, short_run, tiny_teacher  # noqa: F401  (CounterEnv registers Counter-v0)
 
@@ -88,13 +89,13 @@ def test_bc_only_scores_the_clone_alone_with_no_ppo_update(tmp_path, capsys):
     spent = result["bc_teacher_steps"]
     assert result["global_step"] == spent and result["episodes"] == 0 and result["final_100_mean_return"] is None
     assert read_updates(run_dir) == {} and len(read_episodes(run_dir)["return"]) == 0  # no rollout, no update
+    # the clone evaluated on a full run's schedule: the steps and start states of the baseline's evaluations, as it is ranked with
+    baseline = ppo_baseline.main(short_run(ppo_baseline.Args, tmp_path, "base", seed=3, eval_interval=512, eval_episodes=2))[0]
     evaluations = read_evaluations(run_dir)
-    # EVAL_WINDOW evaluations of the clone at the teacher's steps, each of new start states: as many episodes as PPO's final
-    assert sorted(evaluations) == [spent] and len(evaluations[spent]) == 2 * EVAL_WINDOW
-    with open(os.path.join(run_dir, "eval.csv")) as f:
-        seeds = [row.split(",")[3] for row in f.read().splitlines()[1:]]
-    assert len(seeds) == 4 * EVAL_WINDOW and len(set(seeds)) == 2 * EVAL_WINDOW  # deterministic and sampled share start states
-    assert result["eval_final_return"] == pytest.approx(evaluations[spent].mean(), abs=1e-4)
+    assert sorted(evaluations) == sorted(read_evaluations(baseline)) == [512, 1024]
+    seeds = [[row.split(",")[:4] for row in open(os.path.join(d, "eval.csv")).read().splitlines()[1:]] for d in (run_dir, baseline)]
+    assert seeds[0] == seeds[1]  # step, mode, episode and env seed, row by row
+    assert result["eval_final_return"] == pytest.approx(np.concatenate(list(evaluations.values())).mean(), abs=1e-4)
 
 
 def test_a_pack_of_two_seeds_clones_and_scores_as_the_two_solo_runs(tmp_path):
