@@ -251,7 +251,7 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
 
 
 def hurl_lambda(lambda0: float, updates_done: int, schedule_updates: float) -> float:
-    """HuRL's TanhLS: lambda0 at the first update, then up to 1 along tanh, reaching 0.99 of the way at schedule_updates - 1."""
+    """HuRL's TanhLS: lambda0 at the first update, then up along tanh, reaching 1 at update schedule_updates - 1."""
     limit = 0.99
     progress = np.tanh(updates_done / max(1.0, schedule_updates - 1) * np.arctanh(limit)) / limit
     return float(min(1.0, max(0.0, lambda0 + (1.0 - lambda0) * min(1.0, progress))))
@@ -324,7 +324,8 @@ def main(args: Args):
                 # a truncation the final observation's, as the critic bootstraps there with the same discount)
                 with torch.no_grad():
                     h_next = teacher(torch.from_numpy(true_next_obs(rollout, run.envs.raw_obs))).max(-1).values.numpy()
-                rewards = rewards + (args.gamma - gamma) * np.where(rollout["terminated"], 0.0, h_next).astype(np.float32)
+                h_next = np.where(rollout["terminated"], 0.0, h_next * args.reward_scale).astype(np.float32)  # r's units
+                rewards = rewards + (args.gamma - gamma) * h_next
                 run.check_finite("reshaped reward", rewards, global_step, "is the teacher's Q finite?")
                 shaped_returns = episode_sums(rewards, dones, run.shaped_running)
                 run.stats.update({"hurl/lambda": hurl_lambda_now, "hurl/h_mean": h_next.mean()})

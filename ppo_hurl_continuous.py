@@ -1,7 +1,8 @@
 """PPO + HuRL for continuous actions: ppo_continuous.py on HuRL's reshaped task (Cheng, Kolobov and Swaminathan, 2021), as
 ppo_hurl.py is ppo_baseline.py's, with h(s) = Q(s, mu(s)) of a TD3 critic teacher (the smaller twin; its own action stands
 for the max over actions): r~ = r + (1 - lambda) gamma h(s'), discount lambda gamma, h = 0 after termination, lambda from
---hurl-lambda0 to 1 by HuRL's TanhLS. --hurl-lambda0 1 is ppo_continuous.py's run.
+--hurl-lambda0 to 1 by HuRL's TanhLS. The reshaped reward is what the reward normaliser (on by default) scales, by the plain
+discount's return; the reshaped task is scale-free, so HuRL's optimum is not moved. --hurl-lambda0 1 is ppo_continuous.py's run.
 
 Its PPO is ppo_continuous.py's: ppo_baseline.py with its categorical policy swapped for a Gaussian one, as CleanRL's
 ppo_continuous_action.py forks ppo.py. The paper's PPO_CONFIG carries over unchanged (learning rate, n_steps 2048,
@@ -262,7 +263,7 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
 
 
 def hurl_lambda(lambda0: float, updates_done: int, schedule_updates: float) -> float:
-    """HuRL's TanhLS: lambda0 at the first update, then up to 1 along tanh, reaching 0.99 of the way at schedule_updates - 1."""
+    """HuRL's TanhLS: lambda0 at the first update, then up along tanh, reaching 1 at update schedule_updates - 1."""
     limit = 0.99
     progress = np.tanh(updates_done / max(1.0, schedule_updates - 1) * np.arctanh(limit)) / limit
     return float(min(1.0, max(0.0, lambda0 + (1.0 - lambda0) * min(1.0, progress))))
@@ -336,7 +337,8 @@ def main(args: Args):
                 # truncation the final observation's, as the critic bootstraps there with the same discount)
                 with torch.no_grad():
                     h_next = teacher(torch.from_numpy(true_next_obs(rollout, run.envs.raw_obs))).numpy()
-                rewards = rewards + (args.gamma - gamma) * np.where(rollout["terminated"], 0.0, h_next).astype(np.float32)
+                h_next = np.where(rollout["terminated"], 0.0, h_next * args.reward_scale).astype(np.float32)  # r's units
+                rewards = rewards + (args.gamma - gamma) * h_next
                 run.check_finite("reshaped reward", rewards, global_step, "is the teacher's Q finite?")
                 shaped_returns = episode_sums(rewards, dones, run.shaped_running)
                 run.stats.update({"hurl/lambda": hurl_lambda_now, "hurl/h_mean": h_next.mean()})

@@ -129,7 +129,8 @@ class Args:
     guide_steps: int | None = None
     """the guide's horizon h at the start; default the teacher's mean test episode length; 0 = ppo_baseline.py exactly"""
     jsrl_strategy: Literal["curriculum", "random"] = "curriculum"
-    """curriculum: h steps down by JSRL's rule; random: each episode's h drawn uniformly in 0..--guide-steps, no evaluations"""
+    """curriculum: h steps down by JSRL's rule; random: each env's episode draws its own h uniformly in 0..--guide-steps, no
+    evaluations (the SB3 jsrl package draws one h for all envs, in 1..h0 guided steps)"""
     curriculum_stages: int = 10
     """h steps down from --guide-steps to 0 in this many equal stages"""
     jsrl_window: int = 3

@@ -67,7 +67,7 @@ def teacher_rows(ctx, cells: list, width: int) -> list:
     for path in sorted({c.teacher_file for c in cells if c.teacher_file}):
         t = ctx.teachers[path]
         row = ["–", f"the teacher, acting alone (`{path}`)",
-               f"{t['mean']:.1f} ± {t['std']:.1f} (its test; solved {fmt_rate(t['solved_rate'])})"]
+               f"{t['mean']:.1f} ± {t['std']:.1f} (± over its {t['episodes']} test episodes; solved {fmt_rate(t['solved_rate'])})"]
         rows.append(row + ["–"] * (width - len(row) - 1) + [f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"])
         if path == shipped_teacher(cells[0].task):  # what README's blocks quote beside the students
             ctx.values[f"{cells[0].task.name}:teacher:test"] = f"{t['mean']:.1f} ± {t['std']:.1f}"
