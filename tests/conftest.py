@@ -12,3 +12,8 @@ def pytest_runtest_logreport(report):
     if path and report.skipped and "PYTEST_XDIST_WORKER" not in os.environ:  # once, by pytest-xdist's controller
         with open(path, "a") as f:
             f.write(report.nodeid + "\n")
+
+
+def pytest_collectreport(report):
+    """A module skipped whole at collection (a module-level importorskip of an extra) is written too: its path reruns it."""
+    pytest_runtest_logreport(report)

@@ -50,6 +50,7 @@ def test_an_sb3_ppo_run_writes_eval_csv_and_the_summary_as_ours_do(tmp_path):
 @pytest.mark.parametrize("env_id", ["LunarLander-v3", "Pendulum-v1"])
 def test_our_evaluator_on_sb3s_policy_acts_as_sb3_does_and_leaves_its_training_alone(tmp_path, env_id):
     def trained(evaluator=None):  # 5 rollouts of 64 steps, one update each
+        torch.set_num_threads(1)  # both trainings alike: the run of ours between them sets it, and a thread count rounds otherwise
         model = sb3.PPO("MlpPolicy", env_id, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
         return model.learn(320, callback=evaluator and sb3_peers.student_callback(evaluator))
 
