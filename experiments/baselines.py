@@ -4,7 +4,6 @@
 """
 
 import json
-import os
 import sys
 from dataclasses import dataclass
 
@@ -13,10 +12,11 @@ import numpy as np
 
 from common.cli import check_flags, parse_args, raise_if_stopped, run_command
 from common.outputs import claim, command_line, regenerates, write_json
-from experiments.suites import ROOT, SUITE_TASKS
+from common.teacher import RANDOM_BASELINES
+from experiments.suites import SUITE_TASKS
 
 RANDOM_SEED_OFFSET = 6_000_000  # held out from every other use of seeds here
-BASELINES = os.path.join(ROOT, "results", "random_baselines.json")
+BASELINES = RANDOM_BASELINES  # common/teacher.py's: the QDagger schedule reads the same file
 
 
 @dataclass

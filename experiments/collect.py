@@ -76,15 +76,17 @@ def student_alone_metrics(folder: str, student_steps: int, threshold: float) -> 
     (censored at the run's steps), and how far its last LATE_EVALUATIONS evaluations' means spread (max - min)."""
     out = {}
     for mode, suffix in (("deterministic", ""), ("sampled", "_sampled")):
-        pooled = pooled_finals(read_evaluations(folder, mode))
+        evaluations = read_evaluations(folder, mode)
+        pooled = pooled_finals(evaluations)
         out[f"eval_final_return{suffix}"] = pooled[-1] if pooled else float("nan")
         if not suffix:
-            evaluations = read_evaluations(folder, mode)
             steps = sorted(evaluations)
             hits = [k for k in range(EVAL_WINDOW - 1, len(steps)) if pooled[k] >= threshold]
             late = [float(np.mean(evaluations[step])) for step in steps[-LATE_EVALUATIONS:]]  # each evaluation's own mean
             out.update(eval_steps_to_solve=steps[hits[0]] if hits else student_steps, eval_solved=bool(hits),
                        eval_late_spread=float(np.ptp(late)) if len(late) == LATE_EVALUATIONS else float("nan"))
+            first_read_out = steps[EVAL_WINDOW - 1] if len(steps) >= EVAL_WINDOW else EVAL_WINDOW * EVAL_INTERVAL  # its 3rd's step
+    out["eval_first_read_out"] = first_read_out  # the first step a final return can be read at
     return out
 
 
@@ -146,8 +148,6 @@ def run_metrics(run: Run, runs_dir: str, args, teacher_cost: int) -> dict:
     solve_step, _ = steps_to_solve(returns, episodes["global_step"], student_steps, threshold, args.window)
     extra_steps = int(summary.get("curriculum_env_steps", 0))  # JSRL's evaluations of the combined policy
     alone = student_alone_metrics(folder, student_steps, threshold)
-    steps = sorted(read_evaluations(folder))  # the first step a final return can be read at: its EVAL_WINDOW-th evaluation's
-    alone["eval_first_read_out"] = steps[EVAL_WINDOW - 1] if len(steps) >= EVAL_WINDOW else EVAL_WINDOW * EVAL_INTERVAL
     if extra_steps:  # JSRL's times in the env steps it had spent, its curriculum's evaluations too, as its budget counts them
         curriculum = read_updates(folder)["jsrl/curriculum_env_steps"]
         for key in ("eval_steps_to_solve", "eval_first_read_out"):
