@@ -17,6 +17,8 @@ with the result.
 --snapshot-steps saves the online network as it is at each listed step (not the best so far), tested like the final
 teacher, as {save_path stem}_step{N}.pt with its JSON: one run gives teachers of graded strength, each with its cost.
 
+--seeds: one seed a process here (its budget and curriculum are its own), not train_teacher.py's several.
+
 --import-sb3 takes an SB3 DQN (MlpPolicy) instead of training one (common/sb3_import.py: nothing is unpickled), tests it the
 same way and records where it came from; its cost is unknown (cost.env_steps None, SB3's num_timesteps as train_env_steps).
 An existing --save-path, or its JSON, is refused unless --overwrite is given.
@@ -41,11 +43,12 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
-from common.metrics import snapshot_line
+from common.metrics import probe_wandb, snapshot_line
 from common.networks import FlatAdam, NumpyMLP
+from common.seeds import (SeedPack, SeedRun, check_finite_seeds, evaluate_runs, make_run_dirs, pack_policy, progress_line, result_line,
+                          run_seeds)
 from common.sb3_import import import_dqn
 from common.outputs import write_json
-from common.seeds import close_runs, evaluate_runs, progress_line, result_line, start_runs
 from common.teacher import QNetwork, check_overwrite, find_teacher, load_teacher, save_teacher, teacher_json
 from ppo_jsrl import JSRL_EVAL_SEED_OFFSET, JumpStartCurriculum, evaluate_combined
 
@@ -59,6 +62,8 @@ class Args:
     """the name of this experiment (part of the run name)"""
     seed: int = 1
     """seed of the run (python, numpy, torch and the env)"""
+    seeds: tuple[int, ...] | None = None
+    """train a teacher for each of these seeds, each an independent run of its own, all in this process (--seed is then ignored)"""
     threads: int = 1
     """torch threads of this process"""
     runs_dir: str = "runs"
@@ -66,7 +71,8 @@ class Args:
     run_name: str | None = None
     """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
     save_path: str | None = None
-    """where the teacher goes (a JSON with its evaluation is written beside it); default runs/{run_name}/teacher.pt"""
+    """where the teacher goes (a JSON with its evaluation is written beside it; with several --seeds it holds {seed});
+    default runs/{run_name}/teacher.pt"""
     evaluate: str | None = None
     """evaluate this teacher file on --test-episodes episodes and exit, no training"""
     import_sb3: str | None = None
@@ -210,9 +216,42 @@ def check_args(args: Args):
         raise UserError("--track needs wandb: pip install -e .[track]")
 
 
-def check_weights(q_network: QNetwork, global_step: int):
+def check_weights(q_network: QNetwork, global_step: int, seed: int | None = None, seeds: int = 1):
     for name, weight in q_network.state_dict().items():
-        check_finite(f"weight ({name})", weight, global_step)
+        check_finite(f"weight ({name})", weight, global_step, "", seed, seeds)
+
+
+def teacher_paths(args: Args, seeds: tuple) -> list:
+    """Each seed's --save-path ({seed} filled in), None for the default (its run folder's teacher.pt); UserError if several
+    seeds would share one file."""
+    if args.save_path is None:
+        return [None] * len(seeds)
+    if len(seeds) > 1 and "{seed}" not in args.save_path:
+        raise UserError("--save-path must hold {seed} when several --seeds share it (e.g. --save-path 'teachers/q_seed{seed}.pt')")
+    return [args.save_path.replace("{seed}", str(seed)) for seed in seeds]
+
+
+class TeacherRun(SeedRun):
+    """One seed's learner: a SeedRun (its folder, logs, RNG for exploration and replay sampling, student evaluator) with its env,
+    replay buffer, Q-network and the best of it so far, and the env steps its validations and snapshots spent."""
+
+    def __init__(self, args: Args, seed: int, run_dir: str, save_path: str | None, envs: SameStepEnvs, q_network: QNetwork):
+        super().__init__(args, seed, run_dir, extra_columns=["guided_steps"])
+        self.pack_size = 1
+        self.envs, self.q_network, self.save_path = envs, q_network, save_path or os.path.join(run_dir, "teacher.pt")
+        self.buffer = ReplayBuffer(args.buffer_size, envs.obs_dim)
+        self.best = {"mean_return": -np.inf, "state_dict": own_copy(q_network), "global_step": 0}
+        self.validation_steps, self.snapshot_test_steps, self.snapshots = 0, 0, {}  # env steps, and {step: path}
+
+
+def own_copy(q_network: QNetwork) -> dict:
+    return {k: v.clone() for k, v in q_network.state_dict().items()}  # its weights are views into the pack's tensor
+
+
+def sample_pack(runs: list, batch_size: int) -> tuple:
+    """A minibatch of each seed's own buffer by its own RNG, stacked on a leading seed axis (one seed: no axis, a solo run's)."""
+    batches = [run.buffer.sample(batch_size, run.rng) for run in runs]
+    return batches[0] if len(runs) == 1 else tuple(torch.stack(field) for field in zip(*batches))
 
 
 def snapshot_path(save_path: str, step: int) -> str:
@@ -264,21 +303,25 @@ def import_teacher(args: Args) -> str:
 
 def main(args: Args):
     torch.set_num_threads(args.threads)
+    seeds = run_seeds(args)
+    if len(seeds) > 1:
+        raise UserError("dqn_jsrl.py trains one seed a process (its budget and curriculum its own): give --seed")
     if args.evaluate:
         return evaluate_file(args.evaluate, args.test_episodes)
     if args.import_sb3:
         return import_teacher(args)
+    save_paths = teacher_paths(args, seeds)
     if args.save_path:  # the default, a new run folder, holds nothing yet
-        check_overwrite([args.save_path, *(snapshot_path(args.save_path, step) for step in args.snapshot_steps)], args.overwrite)
+        check_overwrite([p for path in save_paths for p in (path, *(snapshot_path(path, step) for step in args.snapshot_steps))],
+                        args.overwrite)
     made_by = provenance()  # read now: later edits to the work tree must not change what made this run
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
+    random.seed(seeds[0])
+    np.random.seed(seeds[0])
     # Adam's moments of dead ReLU units decay through subnormal floats, which this CPU computes ~5x slower (the
     # fused Adam step went from 60 to 340 us): flush them to zero while training (undone below, it is process-wide)
     torch.set_flush_denormal(True)
-    envs = SameStepEnvs(args.env_id, 1)
-    obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
+    seed_envs = [SameStepEnvs(args.env_id, 1) for _ in seeds]
+    obs_dim, n_actions = seed_envs[0].obs_dim, int(seed_envs[0].single_action_space.n)
     args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
     teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
     guide_steps = args.guide_steps
@@ -287,94 +330,109 @@ def main(args: Args):
             raise UserError(f"{args.teacher} does not record its test episodes' length: give --guide-steps")
         guide_steps = round(teacher_meta["cost"]["test_env_steps"] / teacher_meta["evaluation"]["episodes"])
     guide = NumpyMLP(teacher.net)
-    runs = start_runs(args, (args.seed,), [envs], extra_columns=["guided_steps"])  # its folder, logs and student evaluator, one seed
-    run, run_dir, writer = runs[0], runs[0].run_dir, runs[0].writer
-    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
 
-    q_network = QNetwork(obs_dim, n_actions, args.hidden_sizes)
-    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: a quarter of a gradient step's time saved
-    optimizer = FlatAdam(q_network, lr=args.learning_rate)
-    target_network = copy.deepcopy(q_network).requires_grad_(False)
-    acting_q = NumpyMLP(q_network.net)  # numpy view of the online network's (flat) weights, for acting per step
-    run.policy = acting_q  # the student alone, as run.evaluator evaluates it: greedy on its Q-values (and sampled), never the guide
-    buffer = ReplayBuffer(args.buffer_size, obs_dim)
-    rng = np.random.default_rng(args.seed)
-    best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
-    validation_steps = 0  # env steps of the validation episodes: part of the teacher's cost
-    snapshot_test_steps, snapshots = 0, {}  # env steps of the snapshots' tests, and {step: path}
-    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=args.seed,
-                 gamma=args.gamma, **made_by)
-    curriculum = JumpStartCurriculum(guide_steps if args.jsrl_strategy == "curriculum" else 0, args.curriculum_stages, args.jsrl_window,
-                                     args.jsrl_tolerance)  # at 0 (random strategy, or --guide-steps 0) it evaluates nothing
-    curriculum_envs, curriculum_env_steps = SameStepEnvs(args.env_id, args.jsrl_eval_episodes).envs, 0  # plain gym envs
-    h_rng = np.random.default_rng([args.seed, GUIDE_STEPS_SEED])  # the random strategy's h: training draws none of it
+    if args.track:
+        probe_wandb()  # before the run folder is made: a refused --track leaves nothing behind
+    runs, targets = [], []
+    for seed, run_dir, save_path, envs in zip(seeds, make_run_dirs(args, seeds), save_paths, seed_envs):
+        torch.manual_seed(seed)  # its initial weights, as a run of its own
+        q_network = QNetwork(obs_dim, n_actions, args.hidden_sizes)
+        targets.append(copy.deepcopy(q_network).requires_grad_(False))
+        runs.append(TeacherRun(args, seed, run_dir, save_path, envs, q_network))
 
-    obs = envs.reset(seed=args.seed)
+    pack, target_pack = SeedPack([run.q_network for run in runs]), SeedPack(targets)  # a leading seed axis; one seed: itself
+    q_network, target_network = pack.stacked, target_pack.stacked
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor (a row a seed): a quarter of a step's time saved
+    optimizer = FlatAdam(pack, lr=args.learning_rate)
+    acting_q = pack_policy(q_network.net, len(runs))  # every seed's greedy action in one numpy forward a step
+    for run in runs:
+        run.acting = run.policy = NumpyMLP(run.q_network.net)  # the student alone, as run.evaluator evaluates it: never the guide
+        run.curriculum = JumpStartCurriculum(guide_steps if args.jsrl_strategy == "curriculum" else 0, args.curriculum_stages,
+                                             args.jsrl_window, args.jsrl_tolerance)  # at 0 (random, --guide-steps 0): no evaluations
+        run.curriculum_envs, run.curriculum_env_steps = SameStepEnvs(args.env_id, args.jsrl_eval_episodes).envs, 0  # plain gym envs
+        run.h_rng = np.random.default_rng([run.seed, GUIDE_STEPS_SEED])  # the random strategy's h: training draws none of it
+    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=seeds[0],
+                 gamma=args.gamma, **made_by)  # each seed's: dict(about, seed=run.seed)
+    if len(runs) > 1:
+        about["seeds_in_process"] = len(runs)
+
+    obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
     try:
         for global_step in range(1, args.total_timesteps + 1):
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps), global_step)
-            if envs.lengths[0] == 0:  # an episode starts: its guide horizon h, fixed to its end
-                h = int(h_rng.integers(0, guide_steps + 1)) if args.jsrl_strategy == "random" else curriculum.guide_steps
-            if envs.lengths[0] < h:  # the episode's first h steps: the guide's greedy action (the DQN sees raw observations too)
-                actions = guide(obs).argmax(-1)
-            elif global_step <= args.learning_starts or rng.random() < epsilon:
-                actions = rng.integers(0, n_actions, envs.num_envs)
-            else:
-                actions = acting_q(obs).argmax(-1)
-            next_obs, rewards, terminated, truncated, ended_obs, ended = envs.step(actions)
-            # bootstrap past a truncation: store the true final observation and "not terminated"
-            buffer.add(obs, next_obs if ended_obs is None else ended_obs, actions, rewards, terminated)
-            for _, raw_return, length in ended:
-                run.log_episode(global_step, raw_return, length, min(h, length), own=not h)  # one the guide began is not the student's
-                writer.add_scalar("charts/epsilon", epsilon, global_step)
-            obs = next_obs
+            for run in runs:
+                if run.envs.lengths[0] == 0:  # an episode starts: its guide horizon h, fixed to its end
+                    run.h = int(run.h_rng.integers(0, guide_steps + 1)) if args.jsrl_strategy == "random" else run.curriculum.guide_steps
+            guided = [run.envs.lengths[0] < run.h for run in runs]  # the episode's first h steps: the guide's greedy action
+            explore = [not guided[s] and (global_step <= args.learning_starts or run.rng.random() < epsilon) for s, run in enumerate(runs)]
+            actions = np.zeros(len(runs), np.int64) if all(explore) else acting_q(obs).argmax(-1)
+            for s, run in enumerate(runs):
+                if guided[s]:
+                    actions[s:s + 1] = guide(obs[s:s + 1]).argmax(-1)  # the DQN sees raw observations too
+                elif explore[s]:
+                    actions[s:s + 1] = run.rng.integers(0, n_actions, 1)
+                next_obs, rewards, terminated, truncated, ended_obs, ended = run.envs.step(actions[s:s + 1])
+                # bootstrap past a truncation: store the true final observation and "not terminated"
+                run.buffer.add(obs[s:s + 1], next_obs if ended_obs is None else ended_obs, actions[s:s + 1], rewards, terminated)
+                for _, raw_return, length in ended:  # one the guide began is not the student's
+                    run.log_episode(global_step, raw_return, length, min(run.h, length), own=not run.h)
+                    run.writer.add_scalar("charts/epsilon", epsilon, global_step)
+                obs[s] = next_obs[0]
 
             if global_step > args.learning_starts and global_step % args.train_frequency == 0:
                 for _ in range(args.gradient_steps):
-                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
+                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = sample_pack(runs, args.batch_size)
                     with torch.no_grad():
                         target = b_rewards + args.gamma * target_network(b_next_obs).max(-1).values * (1.0 - b_terminated)
-                    q_taken = q_network(b_obs).gather(1, b_actions.unsqueeze(1)).squeeze(1)
-                    td_loss = F.smooth_l1_loss(q_taken, target)
+                    q_taken = q_network(b_obs).gather(-1, b_actions.unsqueeze(-1)).squeeze(-1)
+                    td_loss = F.smooth_l1_loss(q_taken, target) * len(runs)  # the sum of each seed's own mean (they share no weight)
                     optimizer.zero_grad()
                     td_loss.backward()
-                    optimizer.clip_grad_norm(args.max_grad_norm)  # the gradient's global norm, as nn.utils.clip_grad_norm_
+                    optimizer.clip_grad_norm(args.max_grad_norm)  # each seed's gradient's global norm, as nn.utils.clip_grad_norm_
                     optimizer.step()
                 if global_step % 1000 == 0:
-                    check_finite("TD loss", td_loss, global_step, "is the learning rate too large?")  # a NaN here spreads to every weight
-                    writer.add_scalar("losses/td_loss", td_loss.item(), global_step)
-                    writer.add_scalar("losses/q_values", q_taken.mean().item(), global_step)
-                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+                    losses = F.smooth_l1_loss(q_taken, target, reduction="none").detach().reshape(len(runs), -1).mean(-1)
+                    check_finite_seeds("TD loss", losses, runs, global_step, "is the learning rate too large?")  # a NaN spreads
+                    sps = int(global_step / (time.time() - start_time))
+                    for run, loss, q_mean in zip(runs, losses.tolist(), q_taken.detach().reshape(len(runs), -1).mean(-1).tolist()):
+                        run.writer.add_scalar("losses/td_loss", loss, global_step)
+                        run.writer.add_scalar("losses/q_values", q_mean, global_step)
+                        run.writer.add_scalar("charts/SPS", sps, global_step)
             if global_step % args.target_network_frequency == 0:
-                target_network.load_state_dict(q_network.state_dict())
+                target_pack.flat.copy_(pack.flat)
 
-            if curriculum.guide_steps and global_step >= (len(curriculum.means) + 1) * args.jsrl_eval_interval:
-                first = 2**32 * (args.seed + 1) + JSRL_EVAL_SEED_OFFSET + len(curriculum.means) * args.jsrl_eval_episodes  # as ppo_jsrl's
-                combined, steps = evaluate_combined(curriculum_envs, first, guide, acting_q, envs.normalize, curriculum.guide_steps)
-                curriculum.update(combined)
-                curriculum_env_steps += steps
-                run.log_scalars(global_step, {"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": curriculum_env_steps,
-                                              "jsrl/guide_steps": curriculum.guide_steps})
-            final = global_step + curriculum_env_steps >= args.total_timesteps  # training steps and curriculum evaluations: the budget
-            if run.evaluator.due(global_step, final):
-                check_weights(q_network, global_step)
+            for run in runs:
+                if run.curriculum.guide_steps and global_step >= (len(run.curriculum.means) + 1) * args.jsrl_eval_interval:
+                    k = len(run.curriculum.means)  # its curriculum's evaluations so far; their env seeds as ppo_jsrl.py's
+                    first = 2**32 * (run.seed + 1) + JSRL_EVAL_SEED_OFFSET + k * args.jsrl_eval_episodes
+                    combined, steps = evaluate_combined(run.curriculum_envs, first, guide, run.acting, run.envs.normalize,
+                                                        run.curriculum.guide_steps)
+                    run.curriculum.update(combined)
+                    run.curriculum_env_steps += steps
+                    run.log_scalars(global_step, {"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": run.curriculum_env_steps,
+                                                  "jsrl/guide_steps": run.curriculum.guide_steps})
+            final = global_step + runs[0].curriculum_env_steps >= args.total_timesteps  # training and curriculum steps: the budget
+            if runs[0].evaluator.due(global_step, final):
                 evaluate_runs(runs, global_step, final)
-                mean_return, validation_steps = run.evaluator.means["deterministic"][-1], run.evaluator.env_steps
-                if mean_return > best["mean_return"]:
-                    best = {"mean_return": mean_return, "state_dict": copy.deepcopy(q_network.state_dict()),
-                            "global_step": global_step}
+                for run in runs:
+                    check_weights(run.q_network, global_step, run.seed, len(runs))
+                    mean_return, run.validation_steps = run.evaluator.means["deterministic"][-1], run.evaluator.env_steps
+                    if mean_return > run.best["mean_return"]:
+                        run.best = {"mean_return": mean_return, "state_dict": own_copy(run.q_network), "global_step": global_step}
             if global_step in args.snapshot_steps:  # the network as it is now, after this step's validation
-                check_weights(q_network, global_step)
-                snapshots[global_step] = snapshot_path(save_path, global_step)
-                meta = test_and_save(snapshots[global_step], q_network, args, about,
-                                     dict(train_env_steps=global_step, validation_env_steps=validation_steps,
-                                          snapshot_test_env_steps=snapshot_test_steps, curriculum_env_steps=curriculum_env_steps),
-                                     chosen_at_step=global_step, snapshot=True)
-                snapshot_test_steps += meta["cost"]["test_env_steps"]
-                writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
-                print(snapshot_line(global_step, snapshots[global_step], meta), flush=True)
+                for run in runs:
+                    check_weights(run.q_network, global_step, run.seed, len(runs))
+                    run.snapshots[global_step] = snapshot_path(run.save_path, global_step)
+                    meta = test_and_save(run.snapshots[global_step], run.q_network, args, dict(about, seed=run.seed),
+                                         dict(train_env_steps=global_step, validation_env_steps=run.validation_steps,
+                                              snapshot_test_env_steps=run.snapshot_test_steps,
+                                              curriculum_env_steps=run.curriculum_env_steps),
+                                         chosen_at_step=global_step, snapshot=True)
+                    run.snapshot_test_steps += meta["cost"]["test_env_steps"]
+                    run.writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
+                    print(snapshot_line(global_step, run.snapshots[global_step], meta), flush=True)
             if time.time() - last_print >= args.progress_interval or final:
                 last_print = time.time()
                 print(progress_line(runs, global_step, args.total_timesteps, start_time), flush=True)
@@ -382,25 +440,27 @@ def main(args: Args):
                 break
     finally:  # a stopped run keeps what it logged
         torch.set_flush_denormal(False)
-        close_runs(runs)
+        for run in runs:
+            run.close()
 
     train_seconds = time.time() - start_time
-    q_network.load_state_dict(best["state_dict"])
     about.update(train_seconds=round(train_seconds, 1), sps=int(global_step / train_seconds))
-    # every env step it cost: training, the curriculum's and the validation's (choosing the best network), the snapshots' tests, its own
-    spent = dict(train_env_steps=global_step, curriculum_env_steps=curriculum_env_steps, validation_env_steps=validation_steps,
-                 snapshot_test_env_steps=snapshot_test_steps)
-    meta = test_and_save(save_path, q_network, args, about, spent,
-                         chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
-    evaluation, cost = meta["evaluation"], meta["cost"]
-    run.finish(dict(teacher=save_path, snapshots=snapshots, **meta, global_step=global_step, episodes=len(run.episode_log.returns),
-                    final_100_mean_return=run.episode_log.recent_mean(), seconds=train_seconds,
-                    curriculum_env_steps=curriculum_env_steps))
-    print(result_line(runs))
-    print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
-          f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
-          f"cost {cost['env_steps']:,} env steps in all")
-    return save_path
+    for run in runs:
+        run.q_network.load_state_dict(run.best["state_dict"])
+        # every env step it cost: training, the curriculum's and the validation's (choosing the best network), the snapshots' tests, its own
+        spent = dict(train_env_steps=global_step, curriculum_env_steps=run.curriculum_env_steps, validation_env_steps=run.validation_steps,
+                     snapshot_test_env_steps=run.snapshot_test_steps)
+        meta = test_and_save(run.save_path, run.q_network, args, dict(about, seed=run.seed), spent,
+                             chosen_at_step=run.best["global_step"], validation_mean_return=run.best["mean_return"])
+        evaluation, cost = meta["evaluation"], meta["cost"]
+        run.finish(dict(teacher=run.save_path, snapshots=run.snapshots, **meta, global_step=global_step,
+                        episodes=len(run.episode_log.returns), final_100_mean_return=run.episode_log.recent_mean(), seconds=train_seconds,
+                        curriculum_env_steps=run.curriculum_env_steps))
+        print(result_line(runs))
+        print(f"teacher saved to {run.save_path}: test mean raw return {evaluation['mean_return']:.1f} "
+              f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} "
+              f"episodes; cost {cost['env_steps']:,} env steps in all")
+    return runs[0].save_path if len(runs) == 1 else [run.save_path for run in runs]
 
 
 if __name__ == "__main__":

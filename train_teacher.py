@@ -17,6 +17,10 @@ with the result.
 --snapshot-steps saves the online network as it is at each listed step (not the best so far), tested like the final
 teacher, as {save_path stem}_step{N}.pt with its JSON: one run gives teachers of graded strength, each with its cost.
 
+--seeds trains several teachers in one process, each seed's run its own (env, RNG streams, initial weights, buffer, Adam
+state, clipping, validation, folder); their networks are stacked (common/seeds.py's SeedPack), so one batched gradient step
+serves every seed. --save-path and --run-name then hold {seed}. One seed is exactly the solo run.
+
 --import-sb3 takes an SB3 DQN (MlpPolicy) instead of training one (common/sb3_import.py: nothing is unpickled), tests it the
 same way and records where it came from; its cost is unknown (cost.env_steps None, SB3's num_timesteps as train_env_steps).
 An existing --save-path, or its JSON, is refused unless --overwrite is given.
@@ -40,8 +44,9 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, probe_wandb, snapshot_line, teacher_progress_line, write_summary
+from common.metrics import EpisodeLog, TrackedWriter, probe_wandb, snapshot_line, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP
+from common.seeds import SeedPack, check_finite_seeds, make_run_dirs, pack_policy, run_seeds
 from common.sb3_import import import_dqn
 from common.outputs import write_json
 from common.teacher import QNetwork, check_overwrite, load_teacher, save_teacher, teacher_json
@@ -56,6 +61,8 @@ class Args:
     """the name of this experiment (part of the run name)"""
     seed: int = 1
     """seed of the run (python, numpy, torch and the env)"""
+    seeds: tuple[int, ...] | None = None
+    """train a teacher for each of these seeds, each an independent run of its own, all in this process (--seed is then ignored)"""
     threads: int = 1
     """torch threads of this process"""
     runs_dir: str = "runs"
@@ -63,7 +70,8 @@ class Args:
     run_name: str | None = None
     """the run folder's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
     save_path: str | None = None
-    """where the teacher goes (a JSON with its evaluation is written beside it); default runs/{run_name}/teacher.pt"""
+    """where the teacher goes (a JSON with its evaluation is written beside it; with several --seeds it holds {seed});
+    default runs/{run_name}/teacher.pt"""
     evaluate: str | None = None
     """evaluate this teacher file on --test-episodes episodes and exit, no training"""
     import_sb3: str | None = None
@@ -187,9 +195,53 @@ def check_args(args: Args):
         raise UserError("--track needs wandb: pip install -e .[track]")
 
 
-def check_weights(q_network: QNetwork, global_step: int):
+def check_weights(q_network: QNetwork, global_step: int, seed: int | None = None, seeds: int = 1):
     for name, weight in q_network.state_dict().items():
-        check_finite(f"weight ({name})", weight, global_step)
+        check_finite(f"weight ({name})", weight, global_step, "", seed, seeds)
+
+
+def teacher_paths(args: Args, seeds: tuple) -> list:
+    """Each seed's --save-path ({seed} filled in), None for the default (its run folder's teacher.pt); UserError if several
+    seeds would share one file."""
+    if args.save_path is None:
+        return [None] * len(seeds)
+    if len(seeds) > 1 and "{seed}" not in args.save_path:
+        raise UserError("--save-path must hold {seed} when several --seeds share it (e.g. --save-path 'teachers/q_seed{seed}.pt')")
+    return [args.save_path.replace("{seed}", str(seed)) for seed in seeds]
+
+
+class TeacherRun:
+    """One seed's teacher (of one or several in a process): its env, RNG (exploration and replay sampling), replay buffer,
+    run folder and logs, its Q-network and the best of it so far, and the env steps its validations and snapshots spent."""
+
+    def __init__(self, args: Args, seed: int, run_dir: str, save_path: str | None, envs: SameStepEnvs, q_network: QNetwork):
+        from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+        self.seed, self.run_dir, self.args = seed, run_dir, {**vars(args), "seed": seed}
+        self.writer = SummaryWriter(run_dir)
+        if args.track:
+            self.writer = TrackedWriter(self.writer, args, self.args, run_dir)
+        self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in self.args.items()))
+        self.episode_log = EpisodeLog(run_dir)
+        self.rng = np.random.default_rng(seed)
+        self.envs, self.q_network, self.save_path = envs, q_network, save_path or os.path.join(run_dir, "teacher.pt")
+        self.buffer = ReplayBuffer(args.buffer_size, envs.obs_dim)
+        self.best = {"mean_return": -np.inf, "state_dict": own_copy(q_network), "global_step": 0}
+        self.validation_steps, self.snapshot_test_steps, self.snapshots = 0, 0, {}  # env steps, and {step: path}
+
+    def close(self):
+        for part in (self.writer, self.episode_log, self.envs):
+            part.close()
+
+
+def own_copy(q_network: QNetwork) -> dict:
+    return {k: v.clone() for k, v in q_network.state_dict().items()}  # its weights are views into the pack's tensor
+
+
+def sample_pack(runs: list, batch_size: int) -> tuple:
+    """A minibatch of each seed's own buffer by its own RNG, stacked on a leading seed axis (one seed: no axis, a solo run's)."""
+    batches = [run.buffer.sample(batch_size, run.rng) for run in runs]
+    return batches[0] if len(runs) == 1 else tuple(torch.stack(field) for field in zip(*batches))
 
 
 def snapshot_path(save_path: str, step: int) -> str:
@@ -241,127 +293,135 @@ def import_teacher(args: Args) -> str:
 
 def main(args: Args):
     torch.set_num_threads(args.threads)
+    seeds = run_seeds(args)
+    if len(seeds) > 1 and (args.evaluate or args.import_sb3):
+        raise UserError("--seeds trains teachers; --evaluate and --import-sb3 take one file")
     if args.evaluate:
         return evaluate_file(args.evaluate, args.test_episodes)
     if args.import_sb3:
         return import_teacher(args)
+    save_paths = teacher_paths(args, seeds)
     if args.save_path:  # the default, a new run folder, holds nothing yet
-        check_overwrite([args.save_path, *(snapshot_path(args.save_path, step) for step in args.snapshot_steps)], args.overwrite)
+        check_overwrite([p for path in save_paths for p in (path, *(snapshot_path(path, step) for step in args.snapshot_steps))],
+                        args.overwrite)
     made_by = provenance()  # read now: later edits to the work tree must not change what made this run
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
+    random.seed(seeds[0])
+    np.random.seed(seeds[0])
     # Adam's moments of dead ReLU units decay through subnormal floats, which this CPU computes ~5x slower (the
     # fused Adam step went from 60 to 340 us): flush them to zero while training (undone below, it is process-wide)
     torch.set_flush_denormal(True)
-    envs = SameStepEnvs(args.env_id, 1)
-    obs_dim, n_actions = envs.obs_dim, int(envs.single_action_space.n)
-
-    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+    seed_envs = [SameStepEnvs(args.env_id, 1) for _ in seeds]
+    obs_dim, n_actions = seed_envs[0].obs_dim, int(seed_envs[0].single_action_space.n)
 
     if args.track:
         probe_wandb()  # before the run folder is made: a refused --track leaves nothing behind
-    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
-    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
-    writer = SummaryWriter(run_dir)
-    if args.track:
-        writer = TrackedWriter(writer, args, vars(args), run_dir)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
-    episode_log = EpisodeLog(run_dir)
+    runs, targets = [], []
+    for seed, run_dir, save_path, envs in zip(seeds, make_run_dirs(args, seeds), save_paths, seed_envs):
+        torch.manual_seed(seed)  # its initial weights, as a run of its own
+        q_network = QNetwork(obs_dim, n_actions, args.hidden_sizes)
+        targets.append(copy.deepcopy(q_network).requires_grad_(False))
+        runs.append(TeacherRun(args, seed, run_dir, save_path, envs, q_network))
 
-    q_network = QNetwork(obs_dim, n_actions, args.hidden_sizes)
-    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor: a quarter of a gradient step's time saved
-    optimizer = FlatAdam(q_network, lr=args.learning_rate)
-    target_network = copy.deepcopy(q_network).requires_grad_(False)
-    acting_q = NumpyMLP(q_network.net)  # numpy view of the online network's (flat) weights, for acting per step
-    buffer = ReplayBuffer(args.buffer_size, obs_dim)
-    rng = np.random.default_rng(args.seed)
-    best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(q_network.state_dict()), "global_step": 0}
-    validation_steps = 0  # env steps of the validation episodes: part of the teacher's cost
-    snapshot_test_steps, snapshots = 0, {}  # env steps of the snapshots' tests, and {step: path}
-    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=args.seed,
-                 gamma=args.gamma, **made_by)
+    pack, target_pack = SeedPack([run.q_network for run in runs]), SeedPack(targets)  # a leading seed axis; one seed: itself
+    q_network, target_network = pack.stacked, target_pack.stacked
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor (a row a seed): a quarter of a step's time saved
+    optimizer = FlatAdam(pack, lr=args.learning_rate)
+    acting_q = pack_policy(q_network.net, len(runs))  # every seed's greedy action in one numpy forward a step
+    for run in runs:
+        run.acting = NumpyMLP(run.q_network.net)  # numpy view of its own (packed) weights, for validation
+    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=seeds[0],
+                 gamma=args.gamma, **made_by)  # each seed's: dict(about, seed=run.seed)
+    if len(runs) > 1:
+        about["seeds_in_process"] = len(runs)
 
-    obs = envs.reset(seed=args.seed)
+    obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
     start_time, last_print, td_loss = time.time(), 0.0, torch.tensor(0.0)
     try:
         for global_step in range(1, args.total_timesteps + 1):
             raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
             epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps), global_step)
-            if global_step <= args.learning_starts or rng.random() < epsilon:
-                actions = rng.integers(0, n_actions, envs.num_envs)
-            else:
-                actions = acting_q(obs).argmax(-1)
-            next_obs, rewards, terminated, truncated, ended_obs, ended = envs.step(actions)
-            # bootstrap past a truncation: store the true final observation and "not terminated"
-            buffer.add(obs, next_obs if ended_obs is None else ended_obs, actions, rewards, terminated)
-            for _, raw_return, length in ended:
-                episode_log.add(global_step, raw_return, length)
-                writer.add_scalar("charts/episodic_return", raw_return, global_step)
-                writer.add_scalar("charts/episodic_length", length, global_step)
-                writer.add_scalar("charts/epsilon", epsilon, global_step)
-            obs = next_obs
+            explore = [global_step <= args.learning_starts or run.rng.random() < epsilon for run in runs]
+            actions = np.zeros(len(runs), np.int64) if all(explore) else acting_q(obs).argmax(-1)
+            for s, run in enumerate(runs):
+                if explore[s]:
+                    actions[s:s + 1] = run.rng.integers(0, n_actions, 1)
+                next_obs, rewards, terminated, truncated, ended_obs, ended = run.envs.step(actions[s:s + 1])
+                # bootstrap past a truncation: store the true final observation and "not terminated"
+                run.buffer.add(obs[s:s + 1], next_obs if ended_obs is None else ended_obs, actions[s:s + 1], rewards, terminated)
+                for _, raw_return, length in ended:
+                    run.episode_log.add(global_step, raw_return, length)
+                    run.writer.add_scalar("charts/episodic_return", raw_return, global_step)
+                    run.writer.add_scalar("charts/episodic_length", length, global_step)
+                    run.writer.add_scalar("charts/epsilon", epsilon, global_step)
+                obs[s] = next_obs[0]
 
             if global_step > args.learning_starts and global_step % args.train_frequency == 0:
                 for _ in range(args.gradient_steps):
-                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
+                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = sample_pack(runs, args.batch_size)
                     with torch.no_grad():
                         target = b_rewards + args.gamma * target_network(b_next_obs).max(-1).values * (1.0 - b_terminated)
-                    q_taken = q_network(b_obs).gather(1, b_actions.unsqueeze(1)).squeeze(1)
-                    td_loss = F.smooth_l1_loss(q_taken, target)
+                    q_taken = q_network(b_obs).gather(-1, b_actions.unsqueeze(-1)).squeeze(-1)
+                    td_loss = F.smooth_l1_loss(q_taken, target) * len(runs)  # the sum of each seed's own mean (they share no weight)
                     optimizer.zero_grad()
                     td_loss.backward()
-                    optimizer.clip_grad_norm(args.max_grad_norm)  # the gradient's global norm, as nn.utils.clip_grad_norm_
+                    optimizer.clip_grad_norm(args.max_grad_norm)  # each seed's gradient's global norm, as nn.utils.clip_grad_norm_
                     optimizer.step()
                 if global_step % 1000 == 0:
-                    check_finite("TD loss", td_loss, global_step, "is the learning rate too large?")  # a NaN here spreads to every weight
-                    writer.add_scalar("losses/td_loss", td_loss.item(), global_step)
-                    writer.add_scalar("losses/q_values", q_taken.mean().item(), global_step)
-                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+                    losses = F.smooth_l1_loss(q_taken, target, reduction="none").detach().reshape(len(runs), -1).mean(-1)
+                    check_finite_seeds("TD loss", losses, runs, global_step, "is the learning rate too large?")  # a NaN spreads
+                    sps = int(global_step / (time.time() - start_time))
+                    for run, loss, q_mean in zip(runs, losses.tolist(), q_taken.detach().reshape(len(runs), -1).mean(-1).tolist()):
+                        run.writer.add_scalar("losses/td_loss", loss, global_step)
+                        run.writer.add_scalar("losses/q_values", q_mean, global_step)
+                        run.writer.add_scalar("charts/SPS", sps, global_step)
             if global_step % args.target_network_frequency == 0:
-                target_network.load_state_dict(q_network.state_dict())
+                target_pack.flat.copy_(pack.flat)
 
             if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
-                check_weights(q_network, global_step)
-                # greedy on the numpy view: half a torch forward's time a step, and validation is 30-40% of a teacher's env steps
-                returns, lengths = evaluate_policy(lambda obs: int(acting_q(obs.numpy()).argmax()), args.env_id, args.eval_episodes,
-                                                   VALIDATION_SEED_OFFSET)
-                validation_steps += int(lengths.sum())
-                writer.add_scalar("eval/mean_return", returns.mean(), global_step)
-                if returns.mean() > best["mean_return"]:
-                    best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(q_network.state_dict()),
-                            "global_step": global_step}
+                for run in runs:
+                    check_weights(run.q_network, global_step, run.seed, len(runs))
+                    # greedy on the numpy view: half a torch forward's time a step, and validation is 30-40% of a teacher's env steps
+                    returns, lengths = evaluate_policy(lambda obs, q=run.acting: int(q(obs.numpy()).argmax()), args.env_id,
+                                                       args.eval_episodes, VALIDATION_SEED_OFFSET)
+                    run.validation_steps += int(lengths.sum())
+                    run.writer.add_scalar("eval/mean_return", returns.mean(), global_step)
+                    if returns.mean() > run.best["mean_return"]:
+                        run.best = {"mean_return": float(returns.mean()), "state_dict": own_copy(run.q_network), "global_step": global_step}
             if global_step in args.snapshot_steps:  # the network as it is now, after this step's validation
-                check_weights(q_network, global_step)
-                snapshots[global_step] = snapshot_path(save_path, global_step)
-                meta = test_and_save(snapshots[global_step], q_network, args, about,
-                                     dict(train_env_steps=global_step, validation_env_steps=validation_steps,
-                                          snapshot_test_env_steps=snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
-                snapshot_test_steps += meta["cost"]["test_env_steps"]
-                writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
-                print(snapshot_line(global_step, snapshots[global_step], meta), flush=True)
+                for run in runs:
+                    check_weights(run.q_network, global_step, run.seed, len(runs))
+                    run.snapshots[global_step] = snapshot_path(run.save_path, global_step)
+                    meta = test_and_save(run.snapshots[global_step], run.q_network, args, dict(about, seed=run.seed),
+                                         dict(train_env_steps=global_step, validation_env_steps=run.validation_steps,
+                                              snapshot_test_env_steps=run.snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
+                    run.snapshot_test_steps += meta["cost"]["test_env_steps"]
+                    run.writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
+                    print(snapshot_line(global_step, run.snapshots[global_step], meta), flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
-                print(teacher_progress_line(global_step, args.total_timesteps, start_time, episode_log, best), flush=True)
+                for run in runs:
+                    print(("" if len(runs) == 1 else f"seed {run.seed} | ")
+                          + teacher_progress_line(global_step, args.total_timesteps, start_time, run.episode_log, run.best), flush=True)
     finally:  # a stopped run keeps what it logged
         torch.set_flush_denormal(False)
-        writer.close()
-        episode_log.close()
-        envs.close()
+        for run in runs:
+            run.close()
 
     train_seconds = time.time() - start_time
-    q_network.load_state_dict(best["state_dict"])
-    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))
-    # every env step the teacher cost: training, validation (choosing the best network), the snapshots' tests and its own
-    spent = dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps, snapshot_test_env_steps=snapshot_test_steps)
-    meta = test_and_save(save_path, q_network, args, about, spent,
-                         chosen_at_step=best["global_step"], validation_mean_return=best["mean_return"])
-    evaluation, cost = meta["evaluation"], meta["cost"]
-    write_summary(run_dir, dict(args=vars(args), teacher=save_path, snapshots=snapshots, **meta))
-    print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
-          f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
-          f"cost {cost['env_steps']:,} env steps in all")
-    return save_path
+    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))  # each seed's steps a second
+    for run in runs:
+        run.q_network.load_state_dict(run.best["state_dict"])
+        # every env step the teacher cost: training, validation (choosing the best network), the snapshots' tests and its own
+        spent = dict(train_env_steps=args.total_timesteps, validation_env_steps=run.validation_steps,
+                     snapshot_test_env_steps=run.snapshot_test_steps)
+        meta = test_and_save(run.save_path, run.q_network, args, dict(about, seed=run.seed), spent,
+                             chosen_at_step=run.best["global_step"], validation_mean_return=run.best["mean_return"])
+        evaluation, cost = meta["evaluation"], meta["cost"]
+        write_summary(run.run_dir, dict(args=run.args, teacher=run.save_path, snapshots=run.snapshots, **meta))
+        print(f"teacher saved to {run.save_path}: test mean raw return {evaluation['mean_return']:.1f} "
+              f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} "
+              f"episodes; cost {cost['env_steps']:,} env steps in all")
+    return runs[0].save_path if len(runs) == 1 else [run.save_path for run in runs]
 
 
 if __name__ == "__main__":

@@ -96,16 +96,20 @@ class SeedRun:
                 part.close()
 
 
-def start_runs(args, seeds, envs: list, extra_columns=()) -> list:
-    """A SeedRun per seed, with its envs; every run folder is made (and checked writable) before any run starts."""
+def make_run_dirs(args, seeds) -> list:
+    """Each seed's run folder, made (and checked writable) now: --run-name with {seed} filled in, or the default name."""
     import time
 
-    if getattr(args, "track", False):
-        probe_wandb()  # before any run folder is made: a refused --track leaves nothing behind
     stamp = int(time.time())
     names = [None if args.run_name is None else args.run_name.replace("{seed}", str(seed)) for seed in seeds]
-    dirs = [new_run_dir(args.runs_dir, name, f"{args.env_id}__{args.exp_name}__{seed}__{stamp}") for seed, name in zip(seeds, names)]
-    runs = [SeedRun(args, seed, run_dir, extra_columns) for seed, run_dir in zip(seeds, dirs)]
+    return [new_run_dir(args.runs_dir, name, f"{args.env_id}__{args.exp_name}__{seed}__{stamp}") for seed, name in zip(seeds, names)]
+
+
+def start_runs(args, seeds, envs: list, extra_columns=()) -> list:
+    """A SeedRun per seed, with its envs; every run folder is made (and checked writable) before any run starts."""
+    if getattr(args, "track", False):
+        probe_wandb()  # before any run folder is made: a refused --track leaves nothing behind
+    runs = [SeedRun(args, seed, run_dir, extra_columns) for seed, run_dir in zip(seeds, make_run_dirs(args, seeds))]
     for run, seed_envs in zip(runs, envs):
         run.envs, run.pack_size = seed_envs, len(runs)
     return runs

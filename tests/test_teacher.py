@@ -210,3 +210,53 @@ def test_evaluate_honours_threads(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(torch, "set_num_threads", threads.append)
     code, err = run_in_process(train_teacher, ["--evaluate", str(tmp_path / "t.pt"), "--test-episodes", "1", "--threads", "2"], capsys)
     assert code == 0 and threads == [2], err
+
+
+def pack_of_teachers(tmp_path, seeds, *extra):
+    """Small CartPole teachers of these seeds trained in one process (--seeds); {seed: (teacher weights, episodes, its JSON)}."""
+    import json
+
+    import train_teacher
+    from common.metrics import read_episodes
+
+    folder = tmp_path / "_".join(map(str, seeds))
+    args = train_teacher.parse_with_preset(["--env-id", "CartPole-v1", "--total-timesteps", "1200", "--learning-starts", "200",
+                                            "--train-frequency", "4", "--gradient-steps", "2", "--batch-size", "32", "--hidden-sizes",
+                                            "16", "--target-network-frequency", "100", "--eval-interval", "400", "--eval-episodes", "2",
+                                            "--test-episodes", "2", "--seeds", *map(str, seeds), "--runs-dir", str(folder), "--run-name",
+                                            "r{seed}", "--save-path", str(folder / "t{seed}.pt"), "--snapshot-steps", "600", *extra])
+    train_teacher.main(args)
+    out = {}
+    for seed in seeds:
+        with open(folder / f"t{seed}.json") as f:
+            meta = json.load(f)
+        out[seed] = (torch.load(folder / f"t{seed}.pt", weights_only=True)["state_dict"], read_episodes(str(folder / f"r{seed}")), meta)
+    return out
+
+
+def test_teachers_trained_in_one_process_are_each_a_run_of_its_own(tmp_path):
+    """Seed 3's teacher is bit for bit the same first beside seed 4 as second beside seed 5 (no data, weight or draw is shared),
+    its episodes before learning starts are its solo run's, and each seed has its own weights, validation and cost."""
+    with_4, with_5, alone = pack_of_teachers(tmp_path, [3, 4]), pack_of_teachers(tmp_path, [5, 3]), pack_of_teachers(tmp_path, [3])
+    weights, episodes, meta = with_4[3]
+    assert all(torch.equal(weights[k], with_5[3][0][k]) for k in weights)
+    assert all(np.array_equal(episodes[c], with_5[3][1][c]) for c in ("global_step", "return", "length"))
+    assert meta["evaluation"] == with_5[3][2]["evaluation"] and meta["cost"] == with_5[3][2]["cost"]
+    assert not any(torch.equal(weights[k], with_4[4][0][k]) for k in weights)  # and the two seeds' are not the same
+    early = alone[3][1]["global_step"] <= 200  # random actions only: no network has acted yet
+    assert early.sum() >= 5 and all(np.array_equal(episodes[c][early], alone[3][1][c][early]) for c in ("global_step", "return"))
+    assert meta["seed"] == 3 and with_4[4][2]["seed"] == 4 and meta["seeds_in_process"] == 2 and "seeds_in_process" not in alone[3][2]
+    assert os.path.exists(tmp_path / "3_4" / "t4_step600.pt") and os.path.exists(tmp_path / "3_4" / "r4" / "summary.json")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "1", "2", "--save-path", "t.pt"], "--save-path must hold {seed} when several --seeds share it"),
+    (["--seeds", "1", "2", "--run-name", "r"], "--run-name must hold {seed} when several --seeds share it"),
+    (["--seeds", "1", "1"], "--seeds must be distinct"),
+    (["--seeds", "1", "2", "--evaluate", "teachers/LunarLander-v3.pt"], "--evaluate and --import-sb3 take one file")])
+def test_teachers_of_several_seeds_refuse_what_they_cannot_share(tmp_path, argv, message, capsys):
+    import train_teacher
+    from tests.helpers import run_in_process
+
+    code, err = run_in_process(train_teacher, ["--total-timesteps", "800", "--runs-dir", str(tmp_path), *argv], capsys)
+    assert code == 2 and message in err and not os.listdir(tmp_path)
