@@ -135,6 +135,10 @@ class Args:
 PRESETS = {
     "LunarLanderContinuous-v3": {},
     "Pendulum-v1": dict(total_timesteps=20_000, learning_starts=10_000, eval_interval=2_000),
+    # rl-zoo's MuJoCo defaults (Hopper, HalfCheetah, Walker2d, Ant: 1M steps, a gradient step an env step); validated every
+    # 25k steps, as rl-zoo evaluates, since an episode is up to 1,000 steps
+    **{env_id: dict(total_timesteps=1_000_000, buffer_size=1_000_000, gamma=0.99, learning_starts=10_000, eval_interval=25_000)
+       for env_id in ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5")},
 }
 
 

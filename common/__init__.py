@@ -16,3 +16,5 @@ def _stopped_while_importing(signum, frame):
 
 if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # leave an inherited "ignore" as it is
     signal.signal(signal.SIGINT, _stopped_while_importing)
+
+import common.env  # noqa: E402, F401  registers the flat MiniGrid tasks (MiniGridFlat-*) for every gym.make of the scripts

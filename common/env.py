@@ -6,6 +6,55 @@ import numpy as np
 from common.cli import UserError
 
 
+# MiniGrid (pip install -e .[minigrid]) for an MLP: each task below is registered again as MiniGridFlat-{task}, MiniGrid's own env
+# with a flat observation: the agent's 7x7 view (object, colour and state codes, 147 numbers, as MiniGrid gives them) then its
+# direction one-hot (4). rl-zoo's FlatObsWrapper feeds the view and the mission text; the mission is fixed within each of these
+# tasks, and the direction is not in the view. The reward is MiniGrid's own, 1 - 0.9 * steps / max_steps on reaching the goal
+# and 0 otherwise (truncated at max_steps), so a return of at least MINIGRID_SUCCESS is a success.
+MINIGRID_TASKS = ("Empty-5x5-v0", "DoorKey-5x5-v0", "DoorKey-6x6-v0", "DoorKey-8x8-v0", "KeyCorridorS3R1-v0", "KeyCorridorS3R2-v0",
+                  "MultiRoom-N2-S4-v0", "Unlock-v0")
+MINIGRID_SUCCESS = 0.05  # below every success's return (at least 0.1) and above a failure's (0)
+MUJOCO_EXTRA = "mujoco"  # the extra a MuJoCo env (Hopper-v5, ...) needs
+
+
+class FlatMiniGrid(gym.ObservationWrapper):
+    """A MiniGrid env whose observation is its view flattened, then its direction one-hot (see MINIGRID_TASKS)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        view = env.observation_space["image"]
+        self.view_size = int(np.prod(view.shape))
+        self.observation_space = gym.spaces.Box(0.0, 255.0, (self.view_size + 4,), np.float32)
+
+    def observation(self, obs: dict) -> np.ndarray:
+        flat = np.zeros(self.view_size + 4, np.float32)
+        flat[:self.view_size] = obs["image"].reshape(-1)
+        flat[self.view_size + int(obs["direction"])] = 1.0
+        return flat
+
+
+def make_flat_minigrid(task: str, **kwargs) -> gym.Env:
+    try:
+        import minigrid  # noqa: F401  registers MiniGrid's envs
+    except ImportError:
+        raise UserError(f"MiniGridFlat-{task} needs MiniGrid: pip install -e .[minigrid]") from None
+    return FlatMiniGrid(gym.make(f"MiniGrid-{task}", **kwargs))
+
+
+for _task in MINIGRID_TASKS:
+    if f"MiniGridFlat-{_task}" not in gym.registry:
+        gym.register(f"MiniGridFlat-{_task}", entry_point=make_flat_minigrid, kwargs=dict(task=_task), reward_threshold=MINIGRID_SUCCESS,
+                     disable_env_checker=True)
+
+
+def make_env(env_id: str, **kwargs) -> gym.Env:
+    """gym.make, with a one-line UserError for an env whose extra is not installed (MuJoCo's, MiniGrid's)."""
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.DependencyNotInstalled:
+        raise UserError(f"{env_id} needs MuJoCo: pip install -e .[{MUJOCO_EXTRA}]") from None
+
+
 class SameStepEnvs:
     """num_envs copies of an env stepped in turn; an episode that ends is reset in that same step.
 
@@ -38,7 +87,7 @@ class SameStepEnvs:
         if reward_mode not in ("dense", "delayed"):
             raise UserError(f"reward mode must be dense or delayed, not {reward_mode!r}")
         self.env_id, self.delayed = env_id, reward_mode == "delayed"
-        self.envs = [gym.make(env_id) for _ in range(num_envs)]
+        self.envs = [make_env(env_id) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space

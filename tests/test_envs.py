@@ -1,0 +1,66 @@
+"""The envs of the extras: MiniGrid as flat vectors (MiniGridFlat-*), MuJoCo; each refused in one line when its extra is missing."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from common.env import MINIGRID_SUCCESS, SameStepEnvs
+from tests.helpers import ROOT, run_script
+
+# a script run with one module made unimportable, as on a machine without the extra
+WITHOUT = "import sys, runpy; sys.modules[{module!r}] = None; sys.argv = {argv!r}; runpy.run_path({script!r}, run_name='__main__')"
+
+
+def run_without(module: str, script: str, *argv):
+    code = WITHOUT.format(module=module, argv=[script, *argv], script=os.path.join(ROOT, script))
+    return run_script("-c", code)
+
+
+def test_a_minigrid_observation_is_its_view_then_its_direction_and_the_reward_is_minigrids_own():
+    pytest.importorskip("minigrid")
+    import gymnasium as gym
+
+    flat, plain = SameStepEnvs("MiniGridFlat-DoorKey-5x5-v0", 1), gym.make("MiniGrid-DoorKey-5x5-v0")
+    obs, (raw, _) = flat.reset(seed=7), plain.reset(seed=7)
+    rng, episodes, rewards = np.random.default_rng(0), [], []
+    for _ in range(3000):
+        assert obs.shape == (1, 151) and obs.dtype == np.float32
+        assert np.array_equal(obs[0, :147], raw["image"].reshape(-1)) and np.array_equal(obs[0, 147:], np.eye(4)[raw["direction"]])
+        action = int(rng.integers(7))
+        obs, reward, terminated, truncated, _, ended = flat.step(np.array([action]))
+        raw, raw_reward, raw_terminated, raw_truncated, _ = plain.step(action)
+        assert reward[0] == np.float32(raw_reward) and terminated[0] == raw_terminated and truncated[0] == raw_truncated
+        rewards.append(raw_reward)
+        episodes += ended
+        if raw_terminated or raw_truncated:
+            raw, _ = plain.reset()
+    successes = [ret for _, ret, _ in episodes if ret > 0]
+    assert successes and len(successes) < len(episodes)  # random actions reach the goal sometimes, not always
+    assert min(successes) >= 0.1 > MINIGRID_SUCCESS > 0 == max(ret for _, ret, _ in episodes if ret not in successes)
+    assert gym.spec("MiniGridFlat-DoorKey-5x5-v0").reward_threshold == MINIGRID_SUCCESS
+
+
+@pytest.mark.parametrize("script, env_id, module, extra", [
+    ("ppo_baseline.py", "MiniGridFlat-DoorKey-5x5-v0", "minigrid", "minigrid"),
+    ("train_teacher.py", "MiniGridFlat-DoorKey-5x5-v0", "minigrid", "minigrid"),
+    ("ppo_continuous.py", "Hopper-v5", "mujoco", "mujoco"),
+    ("train_teacher_td3.py", "HalfCheetah-v5", "mujoco", "mujoco")])
+def test_an_env_whose_extra_is_missing_is_refused_in_one_line_naming_it(tmp_path, script, env_id, module, extra):
+    result = run_without(module, script, "--env-id", env_id, "--runs-dir", str(tmp_path))
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-500:]
+    lines = result.stderr.strip().splitlines()  # (train_teacher.py warns first that the env has no tuned preset)
+    assert lines[-1] == f"error: {env_id} needs {'MiniGrid' if extra == 'minigrid' else 'MuJoCo'}: pip install -e .[{extra}]"
+    assert all(line.startswith("warning: no tuned preset") for line in lines[:-1])
+    assert not os.listdir(tmp_path)
+
+
+@pytest.mark.parametrize("env_id, module", [("MiniGridFlat-DoorKey-5x5-v0", "minigrid"), ("Hopper-v5", "mujoco")])
+def test_the_extras_envs_run_in_a_training_script(tmp_path, env_id, module):
+    pytest.importorskip(module)
+    script = "ppo_baseline.py" if module == "minigrid" else "ppo_continuous.py"
+    result = run_script(script, "--env-id", env_id, "--total-timesteps", "512", "--num-steps", "256", "--eval-interval", "512",
+                        "--eval-episodes", "2", "--runs-dir", str(tmp_path), "--run-name", "r", "--progress-interval", "1e9")
+    assert result.returncode == 0, result.stderr[-800:]
+    assert os.path.exists(tmp_path / "r" / "eval.csv") and sys.executable
