@@ -9,6 +9,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
     python benchmarks/speed.py --suite td3 --total-timesteps 40000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
     python benchmarks/speed.py --suite seeds   # seed-steps per CPU-second with 1, 5 and 10 seeds a process (--seeds)
+    python benchmarks/speed.py --suite envs    # MiniGrid and MuJoCo: the env alone, PPO against SB3's, the teacher (.[minigrid,mujoco])
 """
 
 import json
@@ -16,7 +17,7 @@ import os
 import subprocess
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -55,10 +56,11 @@ SUITES = {
 
 @dataclass
 class Args:
-    suite: Literal["ppo", "methods", "continuous", "dqn", "td3", "seeds"] = "ppo"
+    suite: Literal["ppo", "methods", "continuous", "dqn", "td3", "seeds", "envs"] = "ppo"
     """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl), continuous
     (SB3 PPO, ppo_continuous on LunarLanderContinuous), dqn (SB3 DQN with and without validation, train_teacher), td3 (SB3
-    TD3, train_teacher_td3) or seeds (ppo_baseline, ppo_prm and ppo_continuous with 1, 5 and 10 seeds a process)"""
+    TD3, train_teacher_td3), seeds (ppo_baseline, ppo_prm and ppo_continuous with 1, 5 and 10 seeds a process) or envs (the
+    MiniGrid and MuJoCo tasks: the env alone, our PPO against SB3's, the task's teacher script; --total-timesteps is PPO's)"""
     total_timesteps: int = 200_000
     """environment steps of every run"""
     seed: int = 42
@@ -166,6 +168,57 @@ def seeds_suite(args: Args, scratch: str) -> list:
     return lines, headline
 
 
+# The envs suite: each task's training script (MuJoCo at CleanRL's ppo_continuous_action settings) and teacher script; the
+# teacher's first 1,000 steps are random (learning starts after), it validates once, at the end, on one episode.
+CLEANRL_CONTINUOUS = ("--anneal-lr", "--clip-vloss", "--ent-coef", "0")
+ENV_TASKS = [("MiniGridFlat-DoorKey-5x5-v0", ("ppo_baseline.py",), ("train_teacher.py",), 6_000),
+             ("Hopper-v5", ("ppo_continuous.py", *CLEANRL_CONTINUOUS), ("train_teacher_td3.py",), 3_000),
+             ("HalfCheetah-v5", ("ppo_continuous.py", *CLEANRL_CONTINUOUS), ("train_teacher_td3.py",), 3_000)]
+ENV_ALONE = ("LunarLander-v3", "MiniGridFlat-DoorKey-5x5-v0", "MiniGridFlat-DoorKey-8x8-v0", "MiniGridFlat-KeyCorridorS3R1-v0",
+             "MiniGridFlat-MultiRoom-N2-S4-v0", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5")
+
+
+def envs_suite(args: Args, scratch: str) -> tuple:
+    """CPU seconds per 1,000 env steps of each task's env alone, PPO (ours, SB3's) and teacher, interleaved, within-repeat ratios."""
+    import statistics
+
+    quick_teacher = ["--learning-starts", "1000", "--eval-episodes", "1", "--test-episodes", "1"]
+    results = {}
+    for repeat in range(args.repeats):
+        for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
+            runs = {"ours": ([*ppo, "--env-id", env_id, *NO_EVAL], args.total_timesteps),
+                    "sb3": (["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", env_id, *NO_EVAL], args.total_timesteps),
+                    "teacher": ([*teacher, "--env-id", env_id, *quick_teacher], teacher_steps)}
+            for kind, (command, steps) in runs.items():
+                result = measure(command, replace(args, total_timesteps=steps), scratch, f"{env_id}_{kind}_{repeat}")
+                results.setdefault((env_id, kind), []).append(1000 * result["cpu"] / steps)
+                print(f"{env_id:<30} {kind:<8} run {repeat + 1}: {results[(env_id, kind)][-1]:.2f} CPU-s per 1k steps", flush=True)
+    lines = [f"Suite envs: PPO {args.total_timesteps:,} steps (no evaluation), the teacher as listed, seed {args.seed}, {args.repeats} "
+             "repeats, one thread a process, interleaved. CPU seconds per 1,000 env steps (user + system, start-up included); each "
+             "ratio is SB3's over ours in the same repeat, the headline their median. MuJoCo's PPO runs at CleanRL's "
+             f"ppo_continuous_action settings ({' '.join(CLEANRL_CONTINUOUS)}, observation and reward normalisation; SB3's at "
+             "ppo_baseline.py's config, without normalisation); a teacher's first 1,000 steps are random.", "",
+             "| task | env alone, CPU us a step | PPO (ours), CPU-s per 1k | SB3 PPO, CPU-s per 1k | SB3 / ours, median (per repeat) "
+             "| teacher script | teacher, CPU-s per 1k (steps) |", "|---|---|---|---|---|---|---|"]
+    headline = {}
+    for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
+        ours, sb3, taught = (results[(env_id, kind)] for kind in ("ours", "sb3", "teacher"))
+        ratios = [b / a for a, b in zip(ours, sb3)]
+        floor = env_floor(env_id) * 1e6
+        headline[env_id] = dict(env_us=floor, ppo_cpu_per_1k=statistics.median(ours), sb3_ratio=statistics.median(ratios),
+                                teacher_cpu_per_1k=statistics.median(taught))
+        lines.append(f"| {env_id} | {floor:.0f} | {statistics.median(ours):.2f} | {statistics.median(sb3):.2f} | "
+                     f"{statistics.median(ratios):.2f}x ({', '.join(f'{x:.2f}' for x in ratios)}) | {teacher[0]} | "
+                     f"{statistics.median(taught):.2f} ({teacher_steps:,}) |")
+    lines += ["", "The env alone (random actions, resets included), every task of the new suites beside LunarLander:", "",
+              "| env | CPU us a step | env steps per CPU-second |", "|---|---|---|"]
+    for env_id in ENV_ALONE:
+        floor = env_floor(env_id)
+        headline.setdefault(env_id, {})["env_us"] = floor * 1e6
+        lines.append(f"| {env_id} | {floor * 1e6:.0f} | {1 / floor:,.0f} |")
+    return lines, headline
+
+
 def within_repeat_ratios(results: dict, label: str, peer_label: str) -> list:
     """SPS of label over SPS of the peer, one ratio per repeat: the two ran back to back, under the same load."""
     return [ours["sps"] / peer["sps"] for ours, peer in zip(results[label], results[peer_label])]
@@ -174,9 +227,9 @@ def within_repeat_ratios(results: dict, label: str, peer_label: str) -> list:
 def main(args: Args):
     import statistics
 
-    if args.suite == "seeds":
+    if args.suite in ("seeds", "envs"):
         with tempfile.TemporaryDirectory() as scratch:
-            lines, headline = seeds_suite(args, scratch)
+            lines, headline = (seeds_suite if args.suite == "seeds" else envs_suite)(args, scratch)
         return write(lines, args, headline)
     entries = SUITES[args.suite]
     results = {label: [] for label, _ in entries}
