@@ -33,6 +33,7 @@ METHODS = {
     "pbrs": Method("PBRS, Phi(s) = max_a Q(s,a)", ("ppo_prm.py", "--score", "pbrs"), True),
     "kickstart": Method("Kickstarting (distillation)", ("ppo_kickstart.py",), True),
     "jsrl": Method("JSRL (guide, curriculum)", ("ppo_jsrl.py",), True, teacher_acts=True),
+    "jsrl-random": Method("JSRL (guide, random switching)", ("ppo_jsrl.py", "--jsrl-strategy", "random"), True, teacher_acts=True),
     "hurl": Method("HuRL, h(s) = max_a Q(s,a)", ("ppo_hurl.py",), True),
     "bc": Method("BC warm-start, then PPO", ("ppo_bc.py",), True),
     "bc-only": Method("BC alone (the clone, no PPO)", ("ppo_bc.py", "--bc-only"), True),
@@ -43,7 +44,7 @@ METHODS = {
 }
 DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
-          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
+          "kickstart": "tab:brown", "jsrl": "tab:pink", "jsrl-random": "hotpink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
           "dqn": "navy", "dqn-jsrl": "crimson",
           "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
@@ -117,6 +118,8 @@ TUNING_SPACES = {
     "qdagger": {"kick-coef": ("log", 0.1, 10.0), "teacher-temperature": ("log", 0.005, 0.5)},
     "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20)},
     "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
+    "bc": {"bc-episodes": ("int", 5, 50), "bc-epochs": ("int", 10, 200), "bc-lr": ("log", 3e-4, 1e-2)},
+    "jsrl-random": {"guide-steps": ("int", 20, 400)},  # h0; the teacher's mean test episode is 189 steps
 }
 TUNING_SEEDS = (11, 12, 13)
 # The tuning suite scores every default and tuned cell again on these, fixed once: neither the scoring seeds nor the tuning ones
