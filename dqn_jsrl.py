@@ -415,9 +415,10 @@ def main(args: Args):
                                                   "jsrl/guide_steps": run.curriculum.guide_steps})
             final = global_step + runs[0].curriculum_env_steps >= args.total_timesteps  # training and curriculum steps: the budget
             if runs[0].evaluator.due(global_step, final):
-                evaluate_runs(runs, global_step, final)
                 for run in runs:
                     check_weights(run.q_network, global_step, run.seed, len(runs))
+                evaluate_runs(runs, global_step, final)
+                for run in runs:
                     mean_return, run.validation_steps = run.evaluator.means["deterministic"][-1], run.evaluator.env_steps
                     if mean_return > run.best["mean_return"]:
                         run.best = {"mean_return": mean_return, "state_dict": own_copy(run.q_network), "global_step": global_step}

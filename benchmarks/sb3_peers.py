@@ -27,6 +27,7 @@ import train_teacher  # noqa: E402
 import train_teacher_td3  # noqa: E402
 from common.checkpoint import provenance  # noqa: E402
 from common.cli import UserError, check_flags, parse_args, run_command  # noqa: E402
+from common.env import make_env  # noqa: E402
 from common.evaluate import StudentEvaluator, evaluate_students  # noqa: E402
 from common.metrics import EpisodeLog, new_run_dir, write_summary  # noqa: E402
 
@@ -117,24 +118,24 @@ def student_callback(evaluator: StudentEvaluator):
 
 
 def main(args: Args):
-    import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(args.threads)
     made_by = provenance()
+    env = make_env(args.env_id)  # before the run folder: an env whose package is missing is refused in one line, leaving nothing
     run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}")
     evaluator = None  # made before SB3 seeds its RNGs (as it makes its model); no TensorBoard: eval.csv and the summary hold it
     if args.algo == "ppo":
         no_board = SimpleNamespace(add_scalar=lambda *_: None)
         evaluator = StudentEvaluator(args.env_id, run_dir, no_board, args.eval_interval, args.eval_episodes, args.seed)
-    env = Monitor(gym.make(args.env_id), os.path.join(run_dir, "monitor.csv"))
+    env = Monitor(env, os.path.join(run_dir, "monitor.csv"))
     model, ours = make_model(args, env)
     total = args.total_timesteps or ours.total_timesteps
     callback = evaluator and student_callback(evaluator)
     if args.validation:
         from stable_baselines3.common.callbacks import EvalCallback
 
-        callback = EvalCallback(Monitor(gym.make(args.env_id)), n_eval_episodes=ours.eval_episodes, eval_freq=ours.eval_interval,
+        callback = EvalCallback(Monitor(make_env(args.env_id)), n_eval_episodes=ours.eval_episodes, eval_freq=ours.eval_interval,
                                 deterministic=True, verbose=0)
     start = time.time()
     model.learn(total_timesteps=total, callback=callback)

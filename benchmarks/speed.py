@@ -23,7 +23,7 @@ from typing import Literal
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from common.cli import RunError, check_flags, parse_args, run_command  # noqa: E402
+from common.cli import RunError, UserError, check_flags, parse_args, run_command  # noqa: E402
 from common.outputs import claim, command_line, regenerates, write_file, write_json  # noqa: E402
 NO_EVAL = ["--eval-interval", "0"]  # training speed alone: no evaluation of the student, in SB3's PPO runs too
 SUITES = {
@@ -168,8 +168,9 @@ def seeds_suite(args: Args, scratch: str) -> list:
     return lines, headline
 
 
-# The envs suite: each task's training script (MuJoCo at CleanRL's ppo_continuous_action settings) and teacher script; the
-# teacher's first 1,000 steps are random (learning starts after), it validates once, at the end, on one episode.
+# The envs suite: each task's training script (MuJoCo at CleanRL's ppo_continuous_action settings) and teacher script. A
+# teacher's cost a training step is the difference of two runs, of 1,000 random steps and of that plus the listed steps (start-up,
+# the random steps, its validation and test episodes cancel out).
 CLEANRL_CONTINUOUS = ("--anneal-lr", "--clip-vloss", "--ent-coef", "0")
 ENV_TASKS = [("MiniGridFlat-DoorKey-5x5-v0", ("ppo_baseline.py",), ("train_teacher.py",), 6_000),
              ("Hopper-v5", ("ppo_continuous.py", *CLEANRL_CONTINUOUS), ("train_teacher_td3.py",), 3_000),
@@ -182,29 +183,40 @@ def envs_suite(args: Args, scratch: str) -> tuple:
     """CPU seconds per 1,000 env steps of each task's env alone, PPO (ours, SB3's) and teacher, interleaved, within-repeat ratios."""
     import statistics
 
-    quick_teacher = ["--learning-starts", "1000", "--eval-episodes", "1", "--test-episodes", "1"]
+    import importlib.util
+
+    for module, extra in (("minigrid", "minigrid"), ("mujoco", "mujoco")):
+        if importlib.util.find_spec(module) is None:
+            raise UserError(f"--suite envs needs {module}: pip install -e .[{extra}] (nothing was run)")
+    quick_teacher = ["--learning-starts", "1000", "--eval-episodes", "1", "--test-episodes", "1", "--eval-interval", "1000000000"]
     results = {}
     for repeat in range(args.repeats):
         for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
             runs = {"ours": ([*ppo, "--env-id", env_id, *NO_EVAL], args.total_timesteps),
                     "sb3": (["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", env_id, *NO_EVAL], args.total_timesteps),
-                    "teacher": ([*teacher, "--env-id", env_id, *quick_teacher], teacher_steps)}
+                    "random": ([*teacher, "--env-id", env_id, *quick_teacher], 1000),
+                    "teacher": ([*teacher, "--env-id", env_id, *quick_teacher], 1000 + teacher_steps)}
             for kind, (command, steps) in runs.items():
                 result = measure(command, replace(args, total_timesteps=steps), scratch, f"{env_id}_{kind}_{repeat}")
-                results.setdefault((env_id, kind), []).append(1000 * result["cpu"] / steps)
+                if kind == "random":
+                    random_cpu = result["cpu"]
+                    continue
+                trained = result["cpu"] - random_cpu if kind == "teacher" else result["cpu"]
+                results.setdefault((env_id, kind), []).append(1000 * trained / (teacher_steps if kind == "teacher" else steps))
                 print(f"{env_id:<30} {kind:<8} run {repeat + 1}: {results[(env_id, kind)][-1]:.2f} CPU-s per 1k steps", flush=True)
     lines = [f"Suite envs: PPO {args.total_timesteps:,} steps (no evaluation), the teacher as listed, seed {args.seed}, {args.repeats} "
              "repeats, one thread a process, interleaved. CPU seconds per 1,000 env steps (user + system, start-up included); each "
              "ratio is SB3's over ours in the same repeat, the headline their median. MuJoCo's PPO runs at CleanRL's "
              f"ppo_continuous_action settings ({' '.join(CLEANRL_CONTINUOUS)}, observation and reward normalisation; SB3's at "
-             "ppo_baseline.py's config, without normalisation); a teacher's first 1,000 steps are random.", "",
+             "ppo_baseline.py's config, without normalisation). A teacher's CPU a training step: a run of 1,000 random steps "
+             "then the listed training steps, less a run of the 1,000 random steps alone, in the same repeat.", "",
              "| task | env alone, CPU us a step | PPO (ours), CPU-s per 1k | SB3 PPO, CPU-s per 1k | SB3 / ours, median (per repeat) "
              "| teacher script | teacher, CPU-s per 1k (steps) |", "|---|---|---|---|---|---|---|"]
-    headline = {}
+    headline, floors = {}, {env_id: env_floor(env_id) for env_id in ENV_ALONE}
     for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
         ours, sb3, taught = (results[(env_id, kind)] for kind in ("ours", "sb3", "teacher"))
         ratios = [b / a for a, b in zip(ours, sb3)]
-        floor = env_floor(env_id) * 1e6
+        floor = floors[env_id] * 1e6
         headline[env_id] = dict(env_us=floor, ppo_cpu_per_1k=statistics.median(ours), sb3_ratio=statistics.median(ratios),
                                 teacher_cpu_per_1k=statistics.median(taught))
         lines.append(f"| {env_id} | {floor:.0f} | {statistics.median(ours):.2f} | {statistics.median(sb3):.2f} | "
@@ -213,7 +225,7 @@ def envs_suite(args: Args, scratch: str) -> tuple:
     lines += ["", "The env alone (random actions, resets included), every task of the new suites beside LunarLander:", "",
               "| env | CPU us a step | env steps per CPU-second |", "|---|---|---|"]
     for env_id in ENV_ALONE:
-        floor = env_floor(env_id)
+        floor = floors[env_id]
         headline.setdefault(env_id, {})["env_us"] = floor * 1e6
         lines.append(f"| {env_id} | {floor * 1e6:.0f} | {1 / floor:,.0f} |")
     return lines, headline

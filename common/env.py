@@ -48,11 +48,14 @@ for _task in MINIGRID_TASKS:
 
 
 def make_env(env_id: str, **kwargs) -> gym.Env:
-    """gym.make, with a one-line UserError for an env whose extra is not installed (MuJoCo's, MiniGrid's)."""
+    """gym.make, with a one-line UserError for an env whose package is not installed: MuJoCo's (this project's extra), MiniGrid's
+    (make_flat_minigrid), or another (Box2D's, say: gym's own message, first line)."""
     try:
         return gym.make(env_id, **kwargs)
-    except gym.error.DependencyNotInstalled:
-        raise UserError(f"{env_id} needs MuJoCo: pip install -e .[{MUJOCO_EXTRA}]") from None
+    except gym.error.DependencyNotInstalled as e:
+        if str(gym.spec(env_id).entry_point).startswith("gymnasium.envs.mujoco"):
+            raise UserError(f"{env_id} needs MuJoCo: pip install -e .[{MUJOCO_EXTRA}]") from None
+        raise UserError(f"{env_id}: {str(e).strip().splitlines()[0]}") from None
 
 
 class SameStepEnvs:

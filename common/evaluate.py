@@ -17,6 +17,7 @@ import torch
 import tyro
 
 from common.checkpoint import check_network_meta, load_checkpoint, load_weights, save_checkpoint
+from common.env import make_env
 from common.cli import SEED_MAX, UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.networks import mlp
 from common.metrics import EVAL_WINDOW
@@ -36,7 +37,7 @@ def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int =
     one from a network; the periodic evaluation passes one that samples) or, for continuous actions, a vector within the
     action space's bounds.
     """
-    env = gym.make(env_id)
+    env = make_env(env_id)
     box = isinstance(env.action_space, gym.spaces.Box)  # continuous actions are clipped to the bounds as they are sent
     returns, lengths = [], []
     for i in range(episodes):
@@ -100,7 +101,7 @@ class StudentEvaluator:
         if self.file:
             self.csv = csv.writer(self.file)
             self.csv.writerow(["global_step", "mode", "episode", "seed", "return", "length"])
-            self.envs = [gym.make(env_id) for _ in range(2 * episodes)]
+            self.envs = [make_env(env_id) for _ in range(2 * episodes)]
 
     def due(self, global_step: int, final: bool = False) -> bool:
         """Whether an evaluation is due at global_step: every interval steps, and always at the end."""
@@ -285,7 +286,7 @@ def check_args(args: Args):
 
 def main(args: Args):
     actor, meta = load_agent_actor(args.agent)
-    envs = [gym.make(meta["env_id"]) for _ in range(args.episodes)]
+    envs = [make_env(meta["env_id"]) for _ in range(args.episodes)]
     try:
         act = agent_policy(actor, meta, args.sample, np.random.default_rng(args.seed))
         returns, _ = run_episodes(envs, args.seed + np.arange(args.episodes), act)

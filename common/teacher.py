@@ -129,8 +129,10 @@ def find_teacher(path: str | None, env_id: str) -> str:
     if not os.path.exists(path):
         import gymnasium as gym
 
+        from common.env import make_env
+
         relative = os.path.join("teachers", os.path.basename(path))
-        with gym.make(env_id) as env:  # only to name the script that trains this env's kind of teacher
+        with make_env(env_id) as env:  # only to name the script that trains this env's kind of teacher
             script = "train_teacher_td3.py" if isinstance(env.action_space, gym.spaces.Box) else "train_teacher.py"
         raise UserError(f"no teacher for {env_id} (looked for {relative}): train one with `python {script} --env-id {env_id} "
                         f"--save-path {relative}`")

@@ -7,10 +7,10 @@ import json
 import sys
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 
 from common.cli import check_flags, parse_args, raise_if_stopped, run_command
+from common.env import make_env
 from common.outputs import claim, command_line, regenerates, write_json
 from common.teacher import RANDOM_BASELINES
 from experiments.suites import SUITE_TASKS
@@ -30,7 +30,7 @@ class Args:
 
 
 def random_returns(env_id: str, episodes: int) -> list:
-    env = gym.make(env_id)
+    env = make_env(env_id)
     env.action_space.seed(RANDOM_SEED_OFFSET)
     returns = []
     for i in range(episodes):

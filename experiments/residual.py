@@ -13,11 +13,11 @@ import os
 import sys
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from common.cli import check_flags, parse_args, raise_if_stopped, run_command
+from common.env import make_env
 from common.outputs import claim, command_line, regenerates, write_json
 from experiments.suites import ROOT
 
@@ -46,7 +46,7 @@ def teacher_gamma(env_id: str) -> float:
 
 def transitions(env_id: str, q_network, policy: str, episodes: int, rng: np.random.Generator) -> dict:
     """(obs, action, reward, next_obs, terminated) of `episodes` episodes acted by policy: greedy, epsilon0.3 or random."""
-    env = gym.make(env_id)
+    env = make_env(env_id)
     out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
     for i in range(episodes):
         raise_if_stopped()

@@ -44,8 +44,8 @@ METHODS = {
 }
 DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
-          "kickstart": "tab:brown", "jsrl": "tab:pink", "jsrl-random": "hotpink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
-          "dqn": "navy", "dqn-jsrl": "crimson",
+          "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
+          "dqn": "navy", "dqn-jsrl": "crimson", "jsrl-random": "hotpink",
           "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py",

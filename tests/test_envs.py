@@ -1,7 +1,6 @@
 """The envs of the extras: MiniGrid as flat vectors (MiniGridFlat-*), MuJoCo; each refused in one line when its extra is missing."""
 
 import os
-import sys
 
 import numpy as np
 import pytest
@@ -63,4 +62,12 @@ def test_the_extras_envs_run_in_a_training_script(tmp_path, env_id, module):
     result = run_script(script, "--env-id", env_id, "--total-timesteps", "512", "--num-steps", "256", "--eval-interval", "512",
                         "--eval-episodes", "2", "--runs-dir", str(tmp_path), "--run-name", "r", "--progress-interval", "1e9")
     assert result.returncode == 0, result.stderr[-800:]
-    assert os.path.exists(tmp_path / "r" / "eval.csv") and sys.executable
+    assert os.path.exists(tmp_path / "r" / "eval.csv")
+
+
+def test_another_missing_package_is_refused_in_one_line_in_gymnasiums_words(tmp_path):
+    """Box2D missing: one line with gymnasium's own reason, not a hint at this project's MuJoCo extra."""
+    result = run_without("Box2D", "ppo_baseline.py", "--env-id", "LunarLander-v3", "--runs-dir", str(tmp_path))
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: LunarLander-v3: ") and "Box2D" in lines[0]
+    assert "mujoco" not in lines[0].lower() and not os.listdir(tmp_path)

@@ -243,8 +243,8 @@ def test_teachers_trained_in_one_process_are_each_a_run_of_its_own(tmp_path):
     assert all(np.array_equal(episodes[c], with_5[3][1][c]) for c in ("global_step", "return", "length"))
     assert meta["evaluation"] == with_5[3][2]["evaluation"] and meta["cost"] == with_5[3][2]["cost"]
     assert not any(torch.equal(weights[k], with_4[4][0][k]) for k in weights)  # and the two seeds' are not the same
-    early = alone[3][1]["global_step"] <= 200  # random actions only: no network has acted yet
-    assert early.sum() >= 5 and all(np.array_equal(episodes[c][early], alone[3][1][c][early]) for c in ("global_step", "return"))
+    early = int((alone[3][1]["global_step"] <= 200).sum())  # episodes of random actions only: no network has acted yet
+    assert early >= 5 and all(np.array_equal(episodes[c][:early], alone[3][1][c][:early]) for c in ("global_step", "return"))
     assert meta["seed"] == 3 and with_4[4][2]["seed"] == 4 and meta["seeds_in_process"] == 2 and "seeds_in_process" not in alone[3][2]
     assert os.path.exists(tmp_path / "3_4" / "t4_step600.pt") and os.path.exists(tmp_path / "3_4" / "r4" / "summary.json")
 
