@@ -144,6 +144,14 @@ PRESETS = {
     "CartPole-v1": dict(total_timesteps=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1_000,
                         gamma=0.99, target_network_frequency=10, train_frequency=256, gradient_steps=128,
                         exploration_fraction=0.16, end_e=0.04, hidden_sizes=(256, 256)),
+    # MiniGrid (rl-zoo has no DQN settings for it): ours. At gamma 0.99 one step's worth of the goal's reward is ~1% of a Q-value,
+    # and DQN (ours and SB3's alike) never left a constant Q on Empty-5x5 in 50k steps; at 0.95 or 0.9 it solves DoorKey-5x5.
+    **{f"MiniGridFlat-{task}": dict(total_timesteps=steps, gamma=0.95, learning_rate=1e-4, buffer_size=100_000, learning_starts=5_000,
+                                    batch_size=64, target_network_frequency=1_000, train_frequency=4, gradient_steps=1,
+                                    exploration_fraction=0.5, end_e=0.05)
+       for task, steps in (("Empty-5x5-v0", 50_000), ("DoorKey-5x5-v0", 150_000), ("DoorKey-6x6-v0", 300_000),
+                           ("DoorKey-8x8-v0", 500_000), ("KeyCorridorS3R1-v0", 300_000), ("KeyCorridorS3R2-v0", 500_000),
+                           ("MultiRoom-N2-S4-v0", 300_000), ("Unlock-v0", 300_000))},
 }
 
 
