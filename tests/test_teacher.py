@@ -260,3 +260,41 @@ def test_teachers_of_several_seeds_refuse_what_they_cannot_share(tmp_path, argv,
 
     code, err = run_in_process(train_teacher, ["--total-timesteps", "800", "--runs-dir", str(tmp_path), *argv], capsys)
     assert code == 2 and message in err and not os.listdir(tmp_path)
+
+
+# The last commit before train_teacher.py had --seeds: one seed must still be its teacher, bit for bit (dqn_jsrl.py too).
+BEFORE_TEACHER_PACKS = "476a965"
+TINY_CARTPOLE = ["--env-id", "CartPole-v1", "--total-timesteps", "1500", "--learning-starts", "200", "--train-frequency", "4",
+                 "--gradient-steps", "2", "--batch-size", "32", "--buffer-size", "2000", "--hidden-sizes", "16",
+                 "--target-network-frequency", "100", "--eval-interval", "500", "--eval-episodes", "2", "--test-episodes", "2",
+                 "--snapshot-steps", "1000", "--seed", "3", "--progress-interval", "1e9"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["train_teacher.py", "dqn_jsrl.py"])
+def test_one_seed_is_bit_for_bit_the_teacher_the_code_before_teacher_packs_made(script, tmp_path, tmp_path_factory):
+    import subprocess
+    import sys
+
+    from common.metrics import read_episodes
+    from tests.test_seeds import old_tree
+
+    before = old_tree(tmp_path_factory, BEFORE_TEACHER_PACKS)
+    if before is None:
+        pytest.skip(f"needs git and commit {BEFORE_TEACHER_PACKS} (a clone with its history)")
+    extra = []
+    if script == "dqn_jsrl.py":  # a guide that acts, its curriculum evaluating: JSRL's own lines run too
+        tiny_teacher(tmp_path / "guide.pt", env_id="CartPole-v1", obs_dim=4, n_actions=2)
+        extra = ["--teacher", str(tmp_path / "guide.pt"), "--guide-steps", "6", "--jsrl-eval-interval", "300", "--jsrl-eval-episodes", "2"]
+    out = {}
+    for name, cwd in (("before", before), ("now", ROOT)):
+        result = subprocess.run([sys.executable, script, *TINY_CARTPOLE, *extra, "--runs-dir", str(tmp_path), "--run-name", name,
+                                 "--save-path", str(tmp_path / name / "teacher.pt")], cwd=cwd, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-800:]
+        out[name] = [torch.load(tmp_path / name / f, weights_only=True)["state_dict"] for f in ("teacher.pt", "teacher_step1000.pt")]
+    for now, then in zip(out["now"], out["before"]):
+        assert now.keys() == then.keys() and all(torch.equal(now[k], then[k]) for k in now)
+    now, then = read_episodes(str(tmp_path / "now")), read_episodes(str(tmp_path / "before"))
+    assert all(np.array_equal(now[c], then[c]) for c in then)
+    if script == "dqn_jsrl.py":
+        assert (tmp_path / "now" / "eval.csv").read_bytes() == (tmp_path / "before" / "eval.csv").read_bytes()
