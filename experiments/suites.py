@@ -86,7 +86,8 @@ SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYE
                "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,)}
 SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
-                 "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"), "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl")}
+                 "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
+                 "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl")}
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
              "controls": "results/controls", "tuning": "results/tuning"}
 
