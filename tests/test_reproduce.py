@@ -391,6 +391,8 @@ def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeyp
 def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite):
     args = reproduce.Args(suite=suite, seeds=(1, 2), total_timesteps=1024, matched_budget_steps=2048, workers=2, seeds_per_process=2,
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
+    if suite == "sparse":  # half its methods, CI's time: a guide that acts (its † rows), a clone scored alone, PRM and its alpha
+        args.methods = ("ppo", "prm", "jsrl", "bc-only")
     if suite == "continuous":  # a smaller sweep: one alpha beside 1 for each way of charging the regret
         import experiments.suites as module
 
