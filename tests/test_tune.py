@@ -45,9 +45,10 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     import reproduce
     from experiments import studies, suites
 
-    best = {"ppo": {"learning-rate": 1e-3, "ent-coef": 0.02}, "prm": {"alpha": 2.5},
+    best = {"ppo": {"learning-rate": 1e-3, "ent-coef": 0.02}, "prm": {"alpha": 2.5}, "pbrs": {"alpha": 0.5},
             "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
-            "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}
+            "qdagger": {"kick-coef": 3.0, "teacher-temperature": 0.1}, "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7},
+            "hurl": {"hurl-lambda0": 0.8, "hurl-schedule-fraction": 2.0}}
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
         (tmp_path / f"{method}.json").write_text(json.dumps({"best": {"params": params, "value": 1.0}, "trials": [{"params": params}],
@@ -56,11 +57,15 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     args = cli.parse_args(reproduce.Args, ["--suite", "tuning", "--out-dir", str(tmp_path), "--report-only"])
     reproduce.check_args(args)
     cells = suites.plan_cells(args)
-    assert [c.key for c in cells[:4]] == ["ppo", "prm", "kickstart", "jsrl"]  # the defaults: the paper suite's runs
-    for method, cell in zip(best, cells[4:]):
+    assert set(best) == set(suites.SUITE_METHODS["tuning"]) and len(cells) == 2 * len(best)
+    assert [c.key for c in cells[:len(best)]] == list(suites.SUITE_METHODS["tuning"])  # the defaults: the paper suite's runs
+    tuned = dict(zip(suites.SUITE_METHODS["tuning"], cells[len(best):]))
+    for method, cell in tuned.items():
         plan = dict(method=method, env_id="LunarLander-v3", steps=200_000, seeds=[7], extra=[])
         assert cell.command(7) == tune.trial_command(plan, best[method], [7]) and cell.label.endswith(", tuned")
-    assert cells[5].alpha == 2.5 and "--kick-coef" in cells[6].command(7) and "--learning-rate" in cells[4].command(7)
+    assert tuned["prm"].alpha == 2.5 and tuned["pbrs"].alpha == 0.5 and "--score" in tuned["pbrs"].command(7)
+    assert "--kick-coef" in tuned["kickstart"].command(7) and "--learning-rate" in tuned["ppo"].command(7)
+    assert tuned["qdagger"].command(7)[1:3] == ["--kick-schedule", "qdagger"]
     narrower = {"best": {"params": {"jsrl-tolerance": 0.1}}, "trials": [{"params": {"jsrl-tolerance": 0.1}}], "plan": plan}
     (tmp_path / "jsrl.json").write_text(json.dumps(narrower))  # a study of another space than today's is not today's tuned config
     with pytest.raises(cli.UserError, match="jsrl.json searched jsrl-tolerance, not today's space of jsrl"):
