@@ -74,6 +74,12 @@ class Args:
     """replace an existing --out (and its JSON) that another command made"""
     pack_sizes: tuple[int, ...] = (1, 5, 10)
     """seeds suite: seeds a process (--seeds); every ratio is against the first"""
+    teacher_steps: int | None = None
+    """envs suite: a teacher's training steps after its 1,000 random ones; default each task's (ENV_TASKS)"""
+    floor_steps: int = 20_000
+    """envs suite: random-action steps of each env alone (its floor)"""
+    tasks: tuple[str, ...] = ()
+    """envs suite: only these of its tasks (ENV_TASKS' env ids); default all"""
 
 
 def measure(command: list, args: Args, scratch: str, name: str, seeds=None) -> dict:
@@ -189,20 +195,23 @@ def envs_suite(args: Args, scratch: str) -> tuple:
         if importlib.util.find_spec(module) is None:
             raise UserError(f"--suite envs needs {module}: pip install -e .[{extra}] (nothing was run)")
     quick_teacher = ["--learning-starts", "1000", "--eval-episodes", "1", "--test-episodes", "1", "--eval-interval", "1000000000"]
+    tasks = [task for task in ENV_TASKS if not args.tasks or task[0] in args.tasks]
+    if not tasks:
+        raise UserError(f"--tasks: none of {' '.join(args.tasks)} is a task of the envs suite ({', '.join(t[0] for t in ENV_TASKS)})")
     results = {}
     for repeat in range(args.repeats):
-        for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
+        for env_id, ppo, teacher, teacher_steps in tasks:
             runs = {"ours": ([*ppo, "--env-id", env_id, *NO_EVAL], args.total_timesteps),
                     "sb3": (["benchmarks/sb3_peers.py", "--algo", "ppo", "--env-id", env_id, *NO_EVAL], args.total_timesteps),
                     "random": ([*teacher, "--env-id", env_id, *quick_teacher], 1000),
-                    "teacher": ([*teacher, "--env-id", env_id, *quick_teacher], 1000 + teacher_steps)}
+                    "teacher": ([*teacher, "--env-id", env_id, *quick_teacher], 1000 + (args.teacher_steps or teacher_steps))}
             for kind, (command, steps) in runs.items():
                 result = measure(command, replace(args, total_timesteps=steps), scratch, f"{env_id}_{kind}_{repeat}")
                 if kind == "random":
                     random_cpu = result["cpu"]
                     continue
                 trained = result["cpu"] - random_cpu if kind == "teacher" else result["cpu"]
-                results.setdefault((env_id, kind), []).append(1000 * trained / (teacher_steps if kind == "teacher" else steps))
+                results.setdefault((env_id, kind), []).append(1000 * trained / (steps - 1000 if kind == "teacher" else steps))
                 print(f"{env_id:<30} {kind:<8} run {repeat + 1}: {results[(env_id, kind)][-1]:.2f} CPU-s per 1k steps", flush=True)
     lines = [f"Suite envs: PPO {args.total_timesteps:,} steps (no evaluation), the teacher as listed, seed {args.seed}, {args.repeats} "
              "repeats, one thread a process, interleaved. CPU seconds per 1,000 env steps (user + system, start-up included); each "
@@ -212,8 +221,8 @@ def envs_suite(args: Args, scratch: str) -> tuple:
              "then the listed training steps, less a run of the 1,000 random steps alone, in the same repeat.", "",
              "| task | env alone, CPU us a step | PPO (ours), CPU-s per 1k | SB3 PPO, CPU-s per 1k | SB3 / ours, median (per repeat) "
              "| teacher script | teacher, CPU-s per 1k (steps) |", "|---|---|---|---|---|---|---|"]
-    headline, floors = {}, {env_id: env_floor(env_id) for env_id in ENV_ALONE}
-    for env_id, ppo, teacher, teacher_steps in ENV_TASKS:
+    headline, floors = {}, {env_id: env_floor(env_id, args.floor_steps) for env_id in ENV_ALONE}
+    for env_id, ppo, teacher, teacher_steps in tasks:
         ours, sb3, taught = (results[(env_id, kind)] for kind in ("ours", "sb3", "teacher"))
         ratios = [b / a for a, b in zip(ours, sb3)]
         floor = floors[env_id] * 1e6
@@ -221,7 +230,7 @@ def envs_suite(args: Args, scratch: str) -> tuple:
                                 teacher_cpu_per_1k=statistics.median(taught))
         lines.append(f"| {env_id} | {floor:.0f} | {statistics.median(ours):.2f} | {statistics.median(sb3):.2f} | "
                      f"{statistics.median(ratios):.2f}x ({', '.join(f'{x:.2f}' for x in ratios)}) | {teacher[0]} | "
-                     f"{statistics.median(taught):.2f} ({teacher_steps:,}) |")
+                     f"{statistics.median(taught):.2f} ({args.teacher_steps or teacher_steps:,}) |")
     lines += ["", "The env alone (random actions, resets included), every task of the new suites beside LunarLander:", "",
               "| env | CPU us a step | env steps per CPU-second |", "|---|---|---|"]
     for env_id in ENV_ALONE:
@@ -296,7 +305,7 @@ def json_path(args: Args) -> str:
 
 
 def check_args(args: Args):
-    check_flags(args, positive=("total_timesteps", "repeats"))
+    check_flags(args, positive=("total_timesteps", "repeats", "teacher_steps", "floor_steps"))
     args.command = command_line("python benchmarks/speed.py", sys.argv[1:])
     if args.out:  # its own table, rewritten by the same command; any other file only with --overwrite, refused before it runs
         args.replace = args.overwrite or regenerates(json_path(args), args.command)

@@ -66,6 +66,7 @@ def shrunk(command: str, scratch: str):
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1", "--out", os.path.join(scratch, "speed.md")]
         extra += ["--pack-sizes", "1", "2"] if "seeds" in argv else []
+        extra += ["--teacher-steps", "50", "--floor-steps", "200", "--tasks", "Hopper-v5"] if "envs" in argv else []
     elif script == "tune.py":
         extra = ["--n-trials", "1", "--total-timesteps", "512", "--seeds", "1", "--storage", f"sqlite:///{scratch}/tune.db",
                  "--runs-dir", runs, "--out", os.path.join(scratch, "tune.json")]
