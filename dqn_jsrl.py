@@ -375,7 +375,8 @@ def main(args: Args):
                     run.h = int(run.h_rng.integers(0, guide_steps + 1)) if args.jsrl_strategy == "random" else run.curriculum.guide_steps
             guided = [run.envs.lengths[0] < run.h for run in runs]  # the episode's first h steps: the guide's greedy action
             explore = [not guided[s] and (global_step <= args.learning_starts or run.rng.random() < epsilon) for s, run in enumerate(runs)]
-            actions = np.zeros(len(runs), np.int64) if all(explore) else acting_q(obs).argmax(-1)
+            acted = all(e or g for e, g in zip(explore, guided))  # every action the guide's or random: no forward
+            actions = np.zeros(len(runs), np.int64) if acted else acting_q(obs).argmax(-1)
             for s, run in enumerate(runs):
                 if guided[s]:
                     actions[s:s + 1] = guide(obs[s:s + 1]).argmax(-1)  # the DQN sees raw observations too

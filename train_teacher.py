@@ -44,7 +44,7 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, greedy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, probe_wandb, snapshot_line, teacher_progress_line, write_summary
+from common.metrics import EpisodeLog, probe_wandb, run_writer, snapshot_line, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP
 from common.seeds import SeedPack, check_finite_seeds, make_run_dirs, pack_policy, run_seeds
 from common.sb3_import import import_dqn
@@ -223,13 +223,8 @@ class TeacherRun:
     run folder and logs, its Q-network and the best of it so far, and the env steps its validations and snapshots spent."""
 
     def __init__(self, args: Args, seed: int, run_dir: str, save_path: str | None, envs: SameStepEnvs, q_network: QNetwork):
-        from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
-
         self.seed, self.run_dir, self.args = seed, run_dir, {**vars(args), "seed": seed}
-        self.writer = SummaryWriter(run_dir)
-        if args.track:
-            self.writer = TrackedWriter(self.writer, args, self.args, run_dir)
-        self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in self.args.items()))
+        self.writer = run_writer(args, self.args, run_dir)
         self.episode_log = EpisodeLog(run_dir)
         self.rng = np.random.default_rng(seed)
         self.envs, self.q_network, self.save_path = envs, q_network, save_path or os.path.join(run_dir, "teacher.pt")

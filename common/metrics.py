@@ -63,6 +63,17 @@ def probe_wandb():
                         "logs without a server") from None
 
 
+def run_writer(args, run_args: dict, run_dir: str):
+    """A run's TensorBoard writer (also W&B's with --track), its flags (run_args) logged as a hyperparameters table."""
+    from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
+
+    writer = SummaryWriter(run_dir)
+    if getattr(args, "track", False):
+        writer = TrackedWriter(writer, args, run_args, run_dir)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in run_args.items()))
+    return writer
+
+
 class TrackedWriter:
     """A TensorBoard writer that sends every scalar to a Weights & Biases run too (--track): one W&B run a seed, named as
     its run folder, its config the seed's flags; offline when WANDB_MODE=offline."""

@@ -23,7 +23,7 @@ import torch.nn as nn
 
 from common.cli import UserError, check_finite
 from common.evaluate import StudentEvaluator, evaluate_students
-from common.metrics import EVAL_WINDOW, EpisodeLog, TrackedWriter, UpdateLog, new_run_dir, probe_wandb, write_summary
+from common.metrics import EVAL_WINDOW, EpisodeLog, UpdateLog, new_run_dir, probe_wandb, run_writer, write_summary
 from common.networks import NumpyMLP, StackedLinear
 
 # The stacked parameters are strided views of one (seeds, parameters) tensor, and so are their gradients: autograd warns
@@ -48,14 +48,9 @@ class SeedRun:
     episodes.csv, updates.csv and student evaluator. The script sets the algorithm's objects on it (agent, policy, ...)."""
 
     def __init__(self, args, seed: int, run_dir: str, extra_columns=()):
-        from torch.utils.tensorboard import SummaryWriter  # imported late: it is slow, and bad flags fail first
-
         self.seed, self.run_dir = seed, run_dir
         self.args = {**vars(args), "seed": seed}
-        self.writer = SummaryWriter(run_dir)
-        if getattr(args, "track", False):
-            self.writer = TrackedWriter(self.writer, args, self.args, run_dir)
-        self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in self.args.items()))
+        self.writer = run_writer(args, self.args, run_dir)
         self.episode_log = EpisodeLog(run_dir, extra_columns)
         self.update_log = UpdateLog(run_dir)
         self.evaluator = StudentEvaluator(args.env_id, run_dir, self.writer, args.eval_interval, args.eval_episodes, seed)
