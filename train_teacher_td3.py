@@ -46,7 +46,7 @@ from common import cli
 from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
-from common.metrics import EpisodeLog, TrackedWriter, new_run_dir, probe_wandb, snapshot_line, teacher_progress_line, write_summary
+from common.metrics import EpisodeLog, new_run_dir, probe_wandb, run_writer, snapshot_line, teacher_progress_line, write_summary
 from common.networks import FlatAdam, NumpyMLP, flatten_parameters
 from common.sb3_import import import_td3
 from common.outputs import write_json
@@ -252,16 +252,11 @@ def main(args: Args):
     obs_dim, act_dim = envs.obs_dim, envs.single_action_space.shape[0]
     to_env = scaler(envs.single_action_space.low, envs.single_action_space.high)
 
-    from torch.utils.tensorboard import SummaryWriter
-
     if args.track:
         probe_wandb()  # before the run folder is made: a refused --track leaves nothing behind
     run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
     save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
-    writer = SummaryWriter(run_dir)
-    if args.track:
-        writer = TrackedWriter(writer, args, vars(args), run_dir)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    writer = run_writer(args, vars(args), run_dir)
     episode_log = EpisodeLog(run_dir)
 
     teacher = CriticTeacher(obs_dim, act_dim, args.hidden_sizes)

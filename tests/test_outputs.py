@@ -36,9 +36,7 @@ ALLOWED = {
     ("experiments/store.py", "shutil.rmtree"): "that temporary folder, removed at exit",
     ("experiments/launch.py", "shutil.rmtree"): "an unfinished run's folder, emptied before it is run again",
     ("experiments/ray_backend.py", "shutil.rmtree"): "an unfinished run's folder, emptied before its files come back from Ray",
-    ("common/seeds.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
-    ("train_teacher.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
-    ("train_teacher_td3.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made",
+    ("common/metrics.py", "SummaryWriter"): "TensorBoard's events, in the new folder new_run_dir made (run_writer's caller)",
     ("benchmarks/sb3_peers.py", "Monitor"): "SB3's monitor.csv, in the new folder new_run_dir made",
     ("tune.py", "RunConfig"): "Ray Tune's trial folders, under --runs-dir",
     ("tune.py", "create_study"): "the study's own storage, which a rerun resumes",
@@ -86,6 +84,14 @@ def test_every_write_goes_through_the_guard():
         rel = os.path.relpath(path, ROOT)
         bypasses += [f"{rel}:{line} {what}" for line, what in writes_outside_the_guard(rel, open(path).read())]
     assert bypasses == [], "writes that bypass common.outputs:\n" + "\n".join(bypasses)
+
+
+def test_every_allowed_write_is_still_there():
+    """An exemption whose write moved elsewhere would let a new bypass in that file pass unseen."""
+    named = [(path, what) for path, what in ALLOWED if what is not None]
+    stale = [f"{path}: {what}" for path, what in named if not os.path.exists(os.path.join(ROOT, path))
+             or what.split(".")[-1] not in open(os.path.join(ROOT, path)).read()]
+    assert stale == [], "ALLOWED names writes its files no longer make:\n" + "\n".join(stale)
 
 
 def test_the_scan_finds_each_kind_of_write_it_looks_for():
