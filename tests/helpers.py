@@ -10,6 +10,9 @@ import numpy as np
 from common.teacher import QNetwork, save_teacher
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
+# the suites tests/test_reproduce.py runs whole, tiny, checking each section of their reports; README's bare command for one is
+# not run a second time by tests/test_readme.py (CI's time)
+TINY_SUITES = ("sparse", "teacher", "continuous", "controls")
 
 
 def ppo_scripts() -> list:

@@ -8,7 +8,7 @@ import shlex
 
 import pytest
 
-from tests.helpers import ROOT, run_script
+from tests.helpers import ROOT, TINY_SUITES, run_script
 
 TINY_PPO = ["--total-timesteps", "256", "--num-steps", "128", "--update-epochs", "1"]
 
@@ -51,6 +51,8 @@ def shrunk(command: str, scratch: str):
         return None, "needs the track extra (wandb)"
     if script == "tune.py" and importlib.util.find_spec("optuna") is None:
         return None, "needs the tune extra (optuna, ray[tune])"
+    if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in TINY_SUITES:
+        return None, f"tests/test_reproduce.py runs the {argv[2]} suite tiny and checks every section of its report (CI's time)"
     if script.startswith("ppo_") and script.endswith(".py"):  # every PPO method file takes the same flags
         extra = [*TINY_PPO, "--runs-dir", runs]
     elif script == "train_teacher.py":

@@ -15,7 +15,7 @@ import reproduce
 from common.cli import RunError, UserError
 from experiments import collect, readme, sections, stats, store, suites, tables
 from experiments.report import grid_of
-from tests.helpers import run_in_process, run_pids, run_script
+from tests.helpers import TINY_SUITES, run_in_process, run_pids, run_script
 
 TINY = ["--methods", "ppo", "prm", "--seeds", "1", "2", "--total-timesteps", "2048", "--workers", "2", "--bootstrap-resamples", "200"]
 
@@ -387,7 +387,7 @@ def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeyp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("suite", ["sparse", "teacher", "continuous", "controls"])
+@pytest.mark.parametrize("suite", TINY_SUITES)
 def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite):
     args = reproduce.Args(suite=suite, seeds=(1, 2), total_timesteps=1024, matched_budget_steps=2048, workers=2, seeds_per_process=2,
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
