@@ -27,16 +27,19 @@ from common.checkpoint import provenance
 from common import cli
 from common.cli import RunError, UserError, check_flags, parse_args, run_command
 from common.outputs import writable_dir
+from common.env import make_env
 from experiments import continuous, readme, sections, studies
 from experiments.launch import GridLock, run_grid
 from experiments.report import grid_of, may_replace, write_report
-from experiments.suites import (CONTINUOUS_METHODS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
+from experiments.suites import (CONTINUOUS_SCRIPTS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
                                 plan_runs, resolve_suite, task_threshold)
 
 TITLES = {"paper": "StepScorer: the paper's Tables 1 and 2, and the established ways of using the same teacher",
           "sparse": "StepScorer: sparse and delayed rewards", "teacher": "StepScorer: is PRM worth its teacher?",
           "continuous": "StepScorer: continuous actions with a TD3 critic teacher", "controls": "StepScorer: why PRM works where it works",
-          "tuning": "StepScorer: every method tuned with the same budget"}
+          "tuning": "StepScorer: every method tuned with the same budget",
+          "minigrid": "StepScorer: MiniGrid, sparse rewards, two teachers a task",
+          "mujoco": "StepScorer: MuJoCo, continuous control, two teachers a task"}
 SECTIONS = {"paper": (sections.paper_tables, sections.ranking, sections.costs, sections.curves),
             "sparse": (sections.teachers, sections.ranking, sections.aggregate, studies.alpha_beside_one, sections.training,
                        sections.curves),
@@ -44,16 +47,20 @@ SECTIONS = {"paper": (sections.paper_tables, sections.ranking, sections.costs, s
             "continuous": (sections.teachers, continuous.normalised_baseline, sections.ranking, sections.aggregate, continuous.regret_scale,
                            continuous.regret_sweep,
                            sections.training, sections.curves),
-            "controls": (sections.teachers, studies.controls), "tuning": (studies.tuning,)}
+            "controls": (sections.teachers, studies.controls), "tuning": (studies.tuning,),
+            "minigrid": (sections.teachers, sections.ranking, sections.aggregate, studies.variants, sections.training, sections.curves),
+            "mujoco": (sections.teachers, continuous.normalised_baseline, sections.ranking, sections.aggregate, studies.variants,
+                       sections.training, sections.curves)}
 
 
 @dataclass
 class Args:
-    suite: Literal["paper", "sparse", "teacher", "continuous", "controls", "tuning"] = "paper"
+    suite: Literal["paper", "sparse", "teacher", "continuous", "controls", "tuning", "minigrid", "mujoco"] = "paper"
     """the study: paper (Tables 1-2 and the peers on LunarLander), sparse (MountainCar, Acrobot, LunarLander with a delayed reward),
     teacher (LunarLander: teachers of graded strength, matched budgets, alpha), continuous (LunarLanderContinuous and Pendulum
     with TD3 teachers, the regret's alpha and options), controls (PRM taken apart on LunarLander, delayed and MountainCar) or
-    tuning (each method's tune.py best config from results/tuning/{method}.json beside its defaults)"""
+    tuning (each method's tune.py best config from results/tuning/{method}.json beside its defaults), minigrid (three MiniGrid
+    tasks, needs .[minigrid]) or mujoco (Hopper and HalfCheetah, needs .[mujoco]), each task with a strong and a mid teacher"""
     methods: tuple[str, ...] | None = None
     """methods: ppo, prm, physics, prm+physics, pbrs, kickstart, jsrl, hurl, bc, bc-only, qdagger, sb3-ppo (the SB3 peer, needs
     the bench extra);
@@ -63,8 +70,8 @@ class Args:
     confirmation_seeds: tuple[int, ...] = ()
     """tuning suite: every default and tuned cell runs at these seeds too, which neither the studies nor --seeds use; the ones
     chosen for it are experiments/suites.py's CONFIRMATION_SEEDS (21..30), not yet the committed grid's"""
-    total_timesteps: int = 200_000
-    """the student's environment steps a run"""
+    total_timesteps: int | None = None
+    """the student's environment steps a run; default the suite's (200k; mujoco 300k)"""
     alpha: float = 1.0
     """weight of the teacher's score of the suite's PRM and PBRS cells; the sweeps set their own"""
     teacher: str | None = None
@@ -124,10 +131,12 @@ def check_args(args: Args):
         probe(args.ray)
     for task in SUITE_TASKS[args.suite]:
         task_threshold(task, args)
-        missing = [m for m in args.methods if task.continuous and m not in CONTINUOUS_METHODS]
+        missing = [m for m in args.methods if task.continuous and METHODS[m].command[0] not in CONTINUOUS_SCRIPTS]
         if missing:
-            raise UserError(f"{missing[0]} has no continuous-action script for {task.env_id}; the {args.suite} suite runs "
-                            f"{', '.join(CONTINUOUS_METHODS)}")
+            raise UserError(f"{missing[0]} has no continuous-action script for {task.env_id}; the continuous methods are "
+                            f"{', '.join(m for m in METHODS if METHODS[m].command[0] in CONTINUOUS_SCRIPTS)}")
+        if not args.report_only:
+            make_env(task.env_id).close()  # a missing extra (MiniGrid, MuJoCo) refused in one line, before any run
     if not args.report_only:
         from common.teacher import load_critic_teacher, load_teacher
 

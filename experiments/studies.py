@@ -1,5 +1,5 @@
-"""The sections only some suites declare: PRM's alpha beside 1, the teacher study (strength, cost, matched budget,
-alpha), the controls that take PRM apart and the tuning study (the continuous suite's: experiments/continuous.py)."""
+"""The sections only some suites declare: PRM's alpha beside 1, the cells beside the ranking, the teacher study (strength,
+cost, matched budget, alpha), the controls that take PRM apart and the tuning study (the continuous suite's: experiments/continuous.py)."""
 
 import json
 import os
@@ -12,7 +12,7 @@ from experiments.plots import errorbar, finish, plot_band, pyplot, reference_ban
 from experiments.suites import (ALPHAS, CONTROLS, EVAL_INTERVAL, LUNAR, ROOT, SUITE_TASKS, suite_home, WEAK_ALPHAS,
                                 WEAK_RUNG, Cell,
                                 ladder_teacher, shipped_teacher, study_teachers, teacher_label)
-from experiments.tables import fmt_mean_std, per_seed, table
+from experiments.tables import fmt_mean_std, fmt_rate, per_seed, table
 
 
 def cell_like(ctx, teacher="default", **changes):
@@ -41,6 +41,31 @@ def alpha_beside_one(ctx) -> list:
         return []
     return ["## PRM's alpha", "", "PRM (regret) with r - alpha * regret at another alpha, against PPO alone and against alpha 1.", "",
             *table(["task", "alpha", "final return, deterministic", "against PPO", "against alpha 1", "per seed"], rows)]
+
+
+def variants(ctx) -> list:
+    """Each cell beside the ranking (PRM at another alpha or with an option, a method with the mid teacher), against PPO alone
+    and against its own method's ranked cell (alpha 1, the shipped teacher)."""
+    rows = []
+    for task in SUITE_TASKS[ctx.args.suite]:
+        ranked = ctx.base(task)
+        ppo = next((c for c in ranked if c.method == "ppo"), None)
+        for cell in [c for c in ctx.cells if c.task == task and c not in ranked and ctx.cell_rows(c)]:
+            own = next((c for c in ranked if c.method == cell.method), None)
+            finals, key = ctx.finals(cell), f"{task.name}:{cell.key}"
+            teacher = ctx.teachers[cell.teacher_file]
+            ctx.values[key + ":final"] = fmt_mean_std(finals)
+            ctx.values[key + ":vs:ppo"] = ctx.compare(cell, ppo) if ppo else "–"
+            ctx.values[key + ":vs:own"] = ctx.compare(cell, own) if own else "–"
+            rows.append([task.name, cell.label, f"`{cell.teacher_file}` ({teacher['mean']:.1f}, solved {fmt_rate(teacher['solved_rate'])})",
+                         fmt_mean_std(finals), ctx.values[key + ":vs:ppo"], ctx.values[key + ":vs:own"], per_seed(finals)])
+    if not rows:
+        return []
+    return ["## Beside the ranking: PRM's other weights and the mid teacher", "",
+            "Each cell against PPO alone and against its own method's ranked cell (alpha 1, the shipped teacher). The mid teacher "
+            "is a snapshot of the shipped teacher's own training run, tested as it was.", "",
+            *table(["task", "cell", "teacher (its test return, solved rate)", "final return, deterministic", "against PPO",
+                    "against its ranked cell", "per seed"], rows)]
 
 
 # ---------------------------------------------------------------- the teacher study

@@ -64,6 +64,8 @@ class Task:
     why: str = ""  # one line on what the task tests, for the report
     continuous: bool = False  # continuous actions: each method's continuous script (CONTINUOUS_SCRIPTS) and a TD3 critic teacher
     threshold: float | None = None  # the raw return counted as solved, for an env with no reward_threshold
+    student_flags: tuple = ()  # every method's script on this task takes these (MuJoCo: CleanRL's continuous PPO settings)
+    eval_interval: int | None = None  # env steps between the student's evaluations, if not EVAL_INTERVAL
 
     @property
     def name(self) -> str:
@@ -82,14 +84,30 @@ LUNAR_CONTINUOUS = Task("LunarLanderContinuous-v3", why="continuous actions, a T
                         "Q(s, mu(s)), the teacher's own action", continuous=True)
 PENDULUM = Task("Pendulum-v1", why="continuous and fast: swing up and hold, every step costs", continuous=True,
                 threshold=-200.0)  # no reward_threshold: -200 is ours, about where TD3 and SAC end
+# MiniGrid (pip install -e .[minigrid]), its sparse reward as it is (1 - 0.9 steps/max_steps at the goal, else 0): the agent's
+# 7x7 view and its direction as one flat vector (common/env.py); DQN teachers by train_teacher.py's presets
+MINIGRID = tuple(Task(f"MiniGridFlat-{name}", why=why) for name, why in (
+    ("DoorKey-5x5-v0", "sparse, small: pick up the key, open the door, reach the goal; paid only there"),
+    ("KeyCorridorS3R1-v0", "sparse: find the key in a side room, unlock the door, pick up the ball behind it"),
+    ("DoorKey-8x8-v0", "sparse and long: DoorKey in a room four times as large, 640 steps before truncation")))
+# MuJoCo (pip install -e .[mujoco]): TD3 teachers by train_teacher_td3.py (rl-zoo's settings); every student at CleanRL's
+# ppo_continuous_action settings (observation and reward normalised, ppo_continuous.py's defaults, and these), evaluated
+# every 25k env steps as rl-zoo does
+CLEANRL_CONTINUOUS = ("--anneal-lr", "--clip-vloss", "--ent-coef", "0")
+MUJOCO = tuple(Task(env_id, why=why, continuous=True, student_flags=CLEANRL_CONTINUOUS, eval_interval=25_000)
+               for env_id, why in (("Hopper-v5", "continuous, 3 joints: hop forward without falling (an early end stops the reward)"),
+                                   ("HalfCheetah-v5", "continuous, 6 joints: run forward; never ends early, 1000 steps")))
 SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYED), "teacher": (LUNAR,),
-               "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,)}
+               "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,),
+               "minigrid": MINIGRID, "mujoco": MUJOCO}
 SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
-                 "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl")}
+                 "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl"),
+                 "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"), "mujoco": ("ppo", "prm", "pbrs", "hurl")}
+SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
-             "controls": "results/controls", "tuning": "results/tuning"}
+             "controls": "results/controls", "tuning": "results/tuning", "minigrid": "results/minigrid", "mujoco": "results/mujoco"}
 
 # The teacher study (LunarLander): rungs of teachers/ladder (one DQN run's snapshots, tested; bad, weak, near the paper's
 # 75% solved rate) beside the shipped teacher, every teacher-using method with each; PRM's alpha swept with the shipped
@@ -99,6 +117,10 @@ WEAK_RUNG = 100_000
 ALPHAS = (0.1, 0.3, 1.0, 3.0, 10.0)
 WEAK_ALPHAS = (0.3, 1.0, 3.0)
 SPARSE_ALPHAS = (0.1,)  # PRM's alpha beside 1 on the sparse tasks: does a smaller weight rescue it?
+# The new suites' second teacher a task: a snapshot of the shipped teacher's own run (its step), tested as it was, below it
+MID_TEACHER_STEPS = {"MiniGridFlat-DoorKey-5x5-v0": 50_000, "MiniGridFlat-KeyCorridorS3R1-v0": 130_000}  # the snapshot nearest half solved
+MID_TEACHER_METHODS = ("prm", "kickstart")  # the methods run with the mid teacher too
+MUJOCO_PRM = (0.01, ("--regret-normalize",))  # PRM beside alpha 1 on MuJoCo: the continuous sweep's best by mean
 # The continuous regret: alpha swept with the regret as it was (charged on the action sent) and with each option; the sweep's
 # cells on the first five seeds (the paper's), its base cells on every seed: the sweep at ten would double the suite's cost.
 CONTINUOUS_ALPHAS = (0.01, 0.03, 0.1, 0.3, 1.0)
@@ -138,6 +160,10 @@ def repo_relative(path: str) -> str:
 
 def shipped_teacher(task: Task) -> str:
     return os.path.join("teachers", f"{task.env_id}.pt")
+
+
+def mid_teacher(task: Task) -> str:
+    return os.path.join("teachers", f"{task.env_id}_step{MID_TEACHER_STEPS[task.env_id]}.pt")
 
 
 def ladder_teacher(step: int) -> str:
@@ -208,12 +234,12 @@ class Cell:
     def command(self, seed: int) -> list:
         script = CONTINUOUS_SCRIPTS[self.spec.command[0]] if self.task.continuous else self.spec.command[0]
         command = [script, *self.spec.command[1:], "--seed", str(seed), "--total-timesteps", str(self.steps), "--threads", "1",
-                   *self.task.flags()]
+                   *self.task.flags(), *self.task.student_flags]
         if self.spec.uses_teacher:
             command += (["--alpha", repr(self.alpha)] if self.prm_script else []) + ["--teacher", self.teacher_file]
         command += list(self.flags)
-        command += ([] if script == "benchmarks/sb3_peers.py" else ["--progress-interval", "30"]) + list(EVAL_FLAGS)
-        return command
+        command += ([] if script == "benchmarks/sb3_peers.py" else ["--progress-interval", "30"])
+        return command + ["--eval-interval", str(self.task.eval_interval or EVAL_INTERVAL), "--eval-episodes", str(EVAL_EPISODES)]
 
     def run(self, seed: int) -> "Run":
         return Run(self.method, seed, f"{self.task.name}__{self.key}__seed{seed}", self.command(seed), self)
@@ -250,6 +276,8 @@ def resolve_suite(args):
     """Fill the flags left at None with the suite's defaults (in place; calling it twice changes nothing)."""
     if args.methods is None:
         args.methods = SUITE_METHODS[args.suite]
+    if args.total_timesteps is None:
+        args.total_timesteps = SUITE_STEPS.get(args.suite, 200_000)
     if args.runs_dir is None:
         args.runs_dir = "runs/reproduce"
     if args.out_dir is None:
@@ -291,6 +319,14 @@ def plan_cells(args) -> list:
         base = [replace(cell, extra_seeds=confirm) for cell in base]
         base += [replace(tuned_cell(m, LUNAR, steps, args.tuned[m], f"{METHODS[m].label}, tuned"), extra_seeds=confirm)
                  for m in methods if m in args.tuned]
+    if args.suite == "minigrid" and "prm" in methods:
+        base += [Cell("prm", task, steps, a, name=f"PPO + PRM, alpha {a:g}") for task in tasks for a in SPARSE_ALPHAS if a != args.alpha]
+    if args.suite == "mujoco" and "prm" in methods:
+        alpha, flags = MUJOCO_PRM
+        base += [Cell("prm", task, steps, alpha, None, flags, f"PPO + PRM, alpha {alpha:g} (norm)") for task in tasks]
+    if args.suite in ("minigrid", "mujoco"):
+        base += [Cell(m, task, steps, args.alpha, mid_teacher(task), name=f"{method_label(m, task)}, mid teacher")
+                 for task in tasks for m in MID_TEACHER_METHODS if m in methods and task.env_id in MID_TEACHER_STEPS]
     if args.suite == "controls":
         base += [Cell(method, task, steps, alpha, None, flags, label)
                  for task in tasks for method, flags, alpha, label in CONTROLS.values()]

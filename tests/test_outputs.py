@@ -190,8 +190,10 @@ def test_another_grids_report_is_refused_before_any_run_and_the_same_grid_with_f
 
 def test_every_committed_report_records_its_suites_own_grid():
     """So that `python reproduce.py --suite S` (and --report-only) regenerates it, and nothing else replaces it."""
-    for suite, folder in suites.SUITE_OUT.items():
-        values = report.recorded_values(os.path.join(ROOT, folder))
+    reported = [suite for suite, folder in suites.SUITE_OUT.items() if os.path.exists(os.path.join(ROOT, folder, "report.md"))]
+    assert {"paper", "sparse", "teacher", "continuous", "controls", "tuning"} <= set(reported)  # a suite still running has none
+    for suite in reported:
+        values = report.recorded_values(os.path.join(ROOT, suites.SUITE_OUT[suite]))
         own = suites.resolve_suite(reproduce.Args(suite=suite))
         assert values.get("grid") == report.grid_of(own), suite
 

@@ -53,6 +53,8 @@ def shrunk(command: str, scratch: str):
         return None, "needs the tune extra (optuna, ray[tune])"
     if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in TINY_SUITES:
         return None, f"tests/test_reproduce.py runs the {argv[2]} suite tiny and checks every section of its report (CI's time)"
+    if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in ("minigrid", "mujoco"):
+        return None, f"tests/test_breadth.py runs the {argv[2]} suite tiny, with its extra (CI's time)"
     if script.startswith("ppo_") and script.endswith(".py"):  # every PPO method file takes the same flags
         extra = [*TINY_PPO, "--runs-dir", runs]
     elif script == "train_teacher.py":
@@ -76,6 +78,8 @@ def shrunk(command: str, scratch: str):
         extra = [scratch]
     elif script == "-m experiments.launch":  # named in prose: its help
         extra = ["--help"]
+    elif script == "-m experiments.families":
+        extra = ["--out", os.path.join(scratch, "families.md"), "--bootstrap-resamples", "200"]
     elif script == "-m experiments.cost":
         extra = ["--out", os.path.join(scratch, "cost.json")]
     elif script == "-m experiments.residual":

@@ -1,0 +1,97 @@
+"""The MiniGrid and MuJoCo suites: their cells as planned (two teachers a task, the students' settings), refused in one line
+without their extra, and each run tiny end to end (with its extra)."""
+
+import importlib.util
+import json
+import os
+
+import pytest
+
+import reproduce
+from common import cli
+from experiments import suites
+from tests.helpers import ROOT, run_in_process, run_script
+
+
+def planned(suite: str, *argv) -> list:
+    args = cli.parse_args(reproduce.Args, ["--suite", suite, *argv])
+    suites.resolve_suite(args)
+    args.tuned = {}
+    return suites.plan_cells(args)
+
+
+@pytest.mark.parametrize("suite", ["minigrid", "mujoco"])
+def test_each_task_has_its_shipped_and_its_mid_teacher_committed_and_tested(suite):
+    for task in suites.SUITE_TASKS[suite]:
+        teachers = {c.teacher_file for c in planned(suite) if c.task == task and c.teacher_file}
+        assert teachers == {suites.shipped_teacher(task), suites.mid_teacher(task)}, task.env_id
+        for path in teachers:
+            assert os.path.exists(os.path.join(ROOT, path)) and os.path.exists(os.path.join(ROOT, path[:-3] + ".json")), path
+
+
+def test_the_minigrid_suite_runs_prm_and_kickstarting_with_both_teachers_and_prm_at_two_weights():
+    cells = planned("minigrid")
+    for task in suites.MINIGRID:
+        keys = {c.key for c in cells if c.task == task}
+        step = suites.MID_TEACHER_STEPS[task.env_id]
+        assert {"ppo", "prm", "prm__alpha0.1", f"prm__step{step}", f"kickstart__step{step}", "hurl", "bc", "jsrl-random"} <= keys
+        assert all(c.steps == 200_000 and "--eval-interval" in c.command(1) for c in cells)
+
+
+def test_every_mujoco_student_runs_at_cleanrls_continuous_settings_and_is_evaluated_every_25k():
+    cells = planned("mujoco")
+    assert {c.steps for c in cells} == {300_000}
+    for cell in cells:
+        command = cell.command(7)
+        assert command[0].endswith("_continuous.py") and "--anneal-lr" in command and "--clip-vloss" in command
+        assert command[command.index("--ent-coef") + 1] == "0"
+        assert command.count("--eval-interval") == 1 and command[command.index("--eval-interval") + 1] == "25000"
+    assert {"prm__alpha0.01__regret-normalize__300k", "hurl__300k"} <= {c.key for c in cells}
+    assert planned("paper")[0].command(7)[-4:] == list(suites.EVAL_FLAGS)  # the other suites' runs are as they were
+
+
+def test_a_method_with_no_continuous_script_is_refused_on_mujoco(capsys):
+    code, err = run_in_process(reproduce, ["--suite", "mujoco", "--methods", "ppo", "kickstart"], capsys)
+    assert code == 2 and "kickstart has no continuous-action script" in err
+
+
+@pytest.mark.parametrize("suite, module", [("minigrid", "minigrid"), ("mujoco", "mujoco")])
+def test_a_suite_without_its_extra_is_refused_in_one_line_before_any_run(suite, module, tmp_path):
+    if importlib.util.find_spec(module) is not None:
+        pytest.skip(f"{module} is installed")
+    result = run_script("reproduce.py", "--suite", suite, "--runs-dir", str(tmp_path / "runs"), "--out-dir", str(tmp_path / "out"))
+    assert result.returncode == 2 and f"pip install -e .[{module}]" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("suite, module", [("minigrid", "minigrid"), ("mujoco", "mujoco")])
+def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(suite, module, tmp_path):
+    pytest.importorskip(module)
+    args = reproduce.Args(suite=suite, methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=1024, workers=2, seeds_per_process=2,
+                          runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
+    rows = reproduce.main(args)
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "missing run" not in report and len(rows) == len(suites.plan_runs(args))
+    assert "## The student alone, ranked" in report and "## Across the tasks" in report
+    for task in suites.SUITE_TASKS[suite]:
+        assert f"`{suites.mid_teacher(task)}`" in report and f"| {task.name} | PPO + PRM (regret), mid teacher |" in report
+
+
+def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teacher_1(tmp_path, monkeypatch, capsys):
+    from experiments import families
+
+    monkeypatch.setattr(families, "ROOT", str(tmp_path))
+    (tmp_path / "teachers").mkdir()
+    (tmp_path / "teachers" / "MountainCar-v0.json").write_text(json.dumps({"evaluation": {"mean_return": -100.0}}))
+    (tmp_path / "results" / "sparse").mkdir(parents=True)
+    finals = {"ppo": (-200.0, -100.0, -150.0, -150.0), "prm": (-120.0, -110.0, -100.0, -100.0)}
+    rows = [f"MountainCar-v0,{m},{x}" for m, xs in finals.items() for x in xs] + ["MountainCar-v0,prm__alpha0.1,-200.0"]
+    (tmp_path / "results" / "sparse" / "runs.csv").write_text("task,cell,eval_final_return\n" + "\n".join(rows) + "\n")
+    scores = families.task_scores("sparse", suites.MOUNTAIN_CAR, {"MountainCar-v0": -200.0})
+    assert set(scores) == {"ppo", "prm"} and list(scores["ppo"]) == [0.0, 1.0, 0.5, 0.5] and list(scores["prm"]) == [0.8, 0.9, 1.0, 1.0]
+    assert families.task_scores("sparse", suites.ACROBOT, {}) == {}  # no runs: not yet run, and no teacher read
+    values = {}
+    rows = families.aggregate_rows({"MountainCar-v0": scores, "Acrobot-v1": {}}, 200, values, "sparse")
+    assert [r[0] for r in rows] == [suites.METHODS["prm"].label, suites.METHODS["ppo"].label]  # the highest IQM first
+    assert values["sparse:ppo"].startswith("0.50 [") and values["sparse:prm"].startswith("0.95 [")
