@@ -31,7 +31,7 @@ from common.env import make_env
 from experiments import continuous, readme, sections, studies
 from experiments.launch import GridLock, run_grid
 from experiments.report import grid_of, may_replace, write_report
-from experiments.suites import (CONTINUOUS_SCRIPTS, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
+from experiments.suites import (CONTINUOUS_RUNNABLE, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
                                 plan_runs, resolve_suite, task_threshold)
 
 TITLES = {"paper": "StepScorer: the paper's Tables 1 and 2, and the established ways of using the same teacher",
@@ -131,10 +131,10 @@ def check_args(args: Args):
         probe(args.ray)
     for task in SUITE_TASKS[args.suite]:
         task_threshold(task, args)
-        missing = [m for m in args.methods if task.continuous and METHODS[m].command[0] not in CONTINUOUS_SCRIPTS]
+        missing = [m for m in args.methods if task.continuous and m not in CONTINUOUS_RUNNABLE]
         if missing:
             raise UserError(f"{missing[0]} has no continuous-action script for {task.env_id}; the continuous methods are "
-                            f"{', '.join(m for m in METHODS if METHODS[m].command[0] in CONTINUOUS_SCRIPTS)}")
+                            f"{', '.join(CONTINUOUS_RUNNABLE)}")
         if not args.report_only:
             make_env(task.env_id).close()  # a missing extra (MiniGrid, MuJoCo) refused in one line, before any run
     if not args.report_only:

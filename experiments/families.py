@@ -98,8 +98,10 @@ def main(args: Args) -> dict:
         values[f"{family}:tasks"] = f"{len(by_task) - len(missing)} of its {len(by_task)} tasks run"
         lines += [f"## {family}", "", "Tasks: " + ", ".join(f"{n}{' (not yet run)' if n in missing else ''}" for n in by_task) + ".", ""]
         rows = aggregate_rows(by_task, args.bootstrap_resamples, values, family)
+        values[f"{family}:line"] = "; ".join(f"{label} {iqm}" for label, iqm, *_ in rows) or "no runs yet"  # README's, best first
         lines += table(HEADER, rows) + [""] if rows else ["No runs yet.", ""]
     rows = aggregate_rows(everything, args.bootstrap_resamples, values, "all")
+    values["all:line"] = "; ".join(f"{label} {iqm}" for label, iqm, *_ in rows) or "no runs yet"
     lines += ["## Every task", "", "The methods run on every task that has runs.", "", *table(HEADER, rows)]
     write_file(args.out, "# StepScorer: every method across the task families\n\n" + "\n".join(lines) + "\n", args.replace)
     write_json(args.json, dict(command=args.command, values=values), args.replace, indent=1)

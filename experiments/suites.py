@@ -51,6 +51,7 @@ COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+p
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py",
                       "ppo_hurl.py": "ppo_hurl_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
+CONTINUOUS_RUNNABLE = CONTINUOUS_METHODS + ("hurl",)  # every method a continuous-action script runs ("physics" is the lander's)
 CONTINUOUS_LABELS = {"prm": "PPO + PRM (regret, max from Q(s, mu(s)))", "pbrs": "PBRS, Phi(s) = Q(s, mu(s))",
                      "hurl": "HuRL, h(s) = Q(s, mu(s))"}
 
@@ -93,7 +94,8 @@ MINIGRID = tuple(Task(f"MiniGridFlat-{name}", why=why) for name, why in (
 # MuJoCo (pip install -e .[mujoco]): TD3 teachers by train_teacher_td3.py (rl-zoo's settings); every student at CleanRL's
 # ppo_continuous_action settings (observation and reward normalised, ppo_continuous.py's defaults, and these), evaluated
 # every 25k env steps as rl-zoo does
-CLEANRL_CONTINUOUS = ("--anneal-lr", "--clip-vloss", "--ent-coef", "0")
+# (CleanRL halves the squared error its vf_coef 0.5 weighs; ours is SB3's plain one, hence 0.25)
+CLEANRL_CONTINUOUS = ("--anneal-lr", "--clip-vloss", "--ent-coef", "0", "--vf-coef", "0.25")
 MUJOCO = tuple(Task(env_id, why=why, continuous=True, student_flags=CLEANRL_CONTINUOUS, eval_interval=25_000)
                for env_id, why in (("Hopper-v5", "continuous, 3 joints: hop forward without falling (an early end stops the reward)"),
                                    ("HalfCheetah-v5", "continuous, 6 joints: run forward; never ends early, 1000 steps")))

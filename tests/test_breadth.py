@@ -25,8 +25,13 @@ def test_each_task_has_its_shipped_and_its_mid_teacher_committed_and_tested(suit
     for task in suites.SUITE_TASKS[suite]:
         teachers = {c.teacher_file for c in planned(suite) if c.task == task and c.teacher_file}
         assert teachers == {suites.shipped_teacher(task), suites.mid_teacher(task)}, task.env_id
+        tests = {}
         for path in teachers:
-            assert os.path.exists(os.path.join(ROOT, path)) and os.path.exists(os.path.join(ROOT, path[:-3] + ".json")), path
+            assert os.path.exists(os.path.join(ROOT, path)), path
+            with open(os.path.join(ROOT, path[:-3] + ".json")) as f:
+                tests[path] = json.load(f)["evaluation"]
+        strong, mid = tests[suites.shipped_teacher(task)], tests[suites.mid_teacher(task)]
+        assert mid["mean_return"] < strong["mean_return"] and strong["episodes"] == mid["episodes"] == 100, task.env_id
 
 
 def test_the_minigrid_suite_runs_prm_and_kickstarting_with_both_teachers_and_prm_at_two_weights():
@@ -35,7 +40,7 @@ def test_the_minigrid_suite_runs_prm_and_kickstarting_with_both_teachers_and_prm
         keys = {c.key for c in cells if c.task == task}
         step = suites.MID_TEACHER_STEPS[task.env_id]
         assert {"ppo", "prm", "prm__alpha0.1", f"prm__step{step}", f"kickstart__step{step}", "hurl", "bc", "jsrl-random"} <= keys
-        assert all(c.steps == 200_000 and "--eval-interval" in c.command(1) for c in cells)
+        assert all(c.steps == 200_000 and c.command(1)[-4:] == list(suites.EVAL_FLAGS) for c in cells)
 
 
 def test_every_mujoco_student_runs_at_cleanrls_continuous_settings_and_is_evaluated_every_25k():
@@ -44,7 +49,7 @@ def test_every_mujoco_student_runs_at_cleanrls_continuous_settings_and_is_evalua
     for cell in cells:
         command = cell.command(7)
         assert command[0].endswith("_continuous.py") and "--anneal-lr" in command and "--clip-vloss" in command
-        assert command[command.index("--ent-coef") + 1] == "0"
+        assert command[command.index("--ent-coef") + 1] == "0" and command[command.index("--vf-coef") + 1] == "0.25"
         assert command.count("--eval-interval") == 1 and command[command.index("--eval-interval") + 1] == "25000"
     assert {"prm__alpha0.01__regret-normalize__300k", "hurl__300k"} <= {c.key for c in cells}
     assert planned("paper")[0].command(7)[-4:] == list(suites.EVAL_FLAGS)  # the other suites' runs are as they were
@@ -75,7 +80,7 @@ def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(su
     assert "missing run" not in report and len(rows) == len(suites.plan_runs(args))
     assert "## The student alone, ranked" in report and "## Across the tasks" in report
     for task in suites.SUITE_TASKS[suite]:
-        assert f"`{suites.mid_teacher(task)}`" in report and f"| {task.name} | PPO + PRM (regret), mid teacher |" in report
+        assert f"`{suites.mid_teacher(task)}`" in report and f"| {task.name} | {suites.method_label('prm', task)}, mid teacher |" in report
 
 
 def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teacher_1(tmp_path, monkeypatch, capsys):
