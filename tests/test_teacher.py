@@ -163,7 +163,7 @@ def test_every_shipped_teacher_loads_matches_its_json_and_counts_its_cost(path):
     assert meta["evaluation"]["episodes"] == 100 and meta["cost"]["train_env_steps"] == meta["total_timesteps"]
     cost = meta["cost"]
     assert cost["env_steps"] == sum(v for k, v in cost.items() if k != "env_steps")
-    assert os.path.getsize(path) < (2_000_000 if critic else 400_000)
+    assert os.path.getsize(path) < (2_000_000 if critic else 450_000)  # a MiniGrid Q-network: 151 inputs, 256x256
 
 
 def test_an_existing_teacher_is_kept_byte_for_byte_unless_overwrite_is_given(tmp_path, capsys):
