@@ -34,6 +34,24 @@ def test_each_task_has_its_shipped_and_its_mid_teacher_committed_and_tested(suit
         assert mid["mean_return"] < strong["mean_return"] and strong["episodes"] == mid["episodes"] == 100, task.env_id
 
 
+@pytest.mark.parametrize("suite", ["minigrid", "mujoco"])
+def test_each_mid_teacher_is_the_snapshot_nearest_halfway_from_random_to_the_shipped_teacher(suite):
+    import glob
+    import re
+
+    with open(os.path.join(ROOT, "results", "random_baselines.json")) as f:
+        random = json.load(f)["tasks"]
+    for task in suites.SUITE_TASKS[suite]:
+        with open(os.path.join(ROOT, suites.shipped_teacher(task)[:-3] + ".json")) as f:
+            halfway = (random[task.env_id]["mean"] + json.load(f)["evaluation"]["mean_return"]) / 2
+        tests = {}
+        for folder in ("teachers", os.path.join("results", "teacher_snapshots")):
+            for path in glob.glob(os.path.join(ROOT, folder, f"{task.env_id}_step*.json")):
+                with open(path) as f:
+                    tests[int(re.search(r"_step(\d+)\.json$", path).group(1))] = json.load(f)["evaluation"]["mean_return"]
+        assert len(tests) >= 3 and min(tests, key=lambda step: abs(tests[step] - halfway)) == suites.MID_TEACHER_STEPS[task.env_id]
+
+
 def test_the_minigrid_suite_runs_prm_and_kickstarting_with_both_teachers_and_prm_at_two_weights():
     cells = planned("minigrid")
     for task in suites.MINIGRID:
