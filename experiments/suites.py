@@ -122,7 +122,7 @@ SPARSE_ALPHAS = (0.1,)  # PRM's alpha beside 1 on the sparse tasks: does a small
 # The new suites' second teacher a task: of the snapshots of the shipped teacher's own run (results/teacher_snapshots/), the
 # one whose test return is nearest halfway from the random policy's to the shipped teacher's (tests/test_breadth.py checks)
 MID_TEACHER_STEPS = {"MiniGridFlat-DoorKey-5x5-v0": 50_000, "MiniGridFlat-KeyCorridorS3R1-v0": 130_000,
-                     "MiniGridFlat-DoorKey-8x8-v0": 300_000, "Hopper-v5": 150_000}
+                     "MiniGridFlat-DoorKey-8x8-v0": 300_000, "Hopper-v5": 150_000, "HalfCheetah-v5": 100_000}
 MID_TEACHER_METHODS = ("prm", "kickstart")  # the methods run with the mid teacher too
 MUJOCO_PRM = (0.01, ("--regret-normalize",))  # PRM beside alpha 1 on MuJoCo: the continuous sweep's best by mean
 # The continuous regret: alpha swept with the regret as it was (charged on the action sent) and with each option; the sweep's
