@@ -55,9 +55,10 @@ def read_runs(suite: str) -> list:
         return list(csv.DictReader(f))
 
 
-def task_scores(suite: str, task, random: dict) -> dict:
-    """{method: the normalised scores of its ranked cell's runs} on one task of one suite (empty: not run yet)."""
-    rows, scores = [r for r in read_runs(suite) if r["task"] == task.name], {}
+def task_scores(suite: str, task, random: dict, runs: list | None = None) -> dict:
+    """{method: the normalised scores of its ranked cell's runs} on one task of one suite (empty: not run yet); runs: the
+    suite's runs.csv rows, if already read."""
+    rows, scores = [r for r in (read_runs(suite) if runs is None else runs) if r["task"] == task.name], {}
     if not rows:
         return scores
     with open(os.path.join(ROOT, shipped_teacher(task)[:-3] + ".json")) as f:
@@ -84,24 +85,30 @@ def aggregate_rows(by_task: dict, resamples: int, values: dict, prefix: str) -> 
     return [row for _, row in sorted(rows, key=lambda r: -r[0])]  # the highest IQM first
 
 
+def summary_line(rows: list) -> str:
+    """README's line of a table's rows: each method and its IQM, best first."""
+    return "; ".join(f"{label} {iqm}" for label, iqm, *_ in rows) or "no runs yet"
+
+
 def main(args: Args) -> dict:
     random, values, lines, everything = random_returns(), {}, [], {}
+    runs = {suite: read_runs(suite) for suites in FAMILIES.values() for suite in suites}  # each runs.csv read once
     lines += [f"Command: `{args.command}`", "",
               "Each run's score: (its deterministic final return - the random policy's) / (the task's shipped teacher's test return - "
               "the random policy's), so 0 is a random policy and 1 the teacher; the interquartile mean of all runs of all the "
               "family's tasks, with a 95% stratified percentile-bootstrap interval (rliable's aggregate IQM), for each method run "
               "on every task of the family that has runs. A task's runs are its suite's ranked cells (alpha 1, the shipped teacher).", ""]
     for family in FAMILIES:
-        by_task = {task.name: task_scores(suite, task, random) for suite, task in family_tasks(family)}
+        by_task = {task.name: task_scores(suite, task, random, runs[suite]) for suite, task in family_tasks(family)}
         everything.update(by_task)
         missing = [name for name, scores in by_task.items() if not scores]
         values[f"{family}:tasks"] = f"{len(by_task) - len(missing)} of its {len(by_task)} tasks run"
         lines += [f"## {family}", "", "Tasks: " + ", ".join(f"{n}{' (not yet run)' if n in missing else ''}" for n in by_task) + ".", ""]
         rows = aggregate_rows(by_task, args.bootstrap_resamples, values, family)
-        values[f"{family}:line"] = "; ".join(f"{label} {iqm}" for label, iqm, *_ in rows) or "no runs yet"  # README's, best first
+        values[f"{family}:line"] = summary_line(rows)
         lines += table(HEADER, rows) + [""] if rows else ["No runs yet.", ""]
     rows = aggregate_rows(everything, args.bootstrap_resamples, values, "all")
-    values["all:line"] = "; ".join(f"{label} {iqm}" for label, iqm, *_ in rows) or "no runs yet"
+    values["all:line"] = summary_line(rows)
     lines += ["## Every task", "", "The methods run on every task that has runs.", "", *table(HEADER, rows)]
     write_file(args.out, "# StepScorer: every method across the task families\n\n" + "\n".join(lines) + "\n", args.replace)
     write_json(args.json, dict(command=args.command, values=values), args.replace, indent=1)

@@ -51,10 +51,9 @@ def shrunk(command: str, scratch: str):
         return None, "needs the track extra (wandb)"
     if script == "tune.py" and importlib.util.find_spec("optuna") is None:
         return None, "needs the tune extra (optuna, ray[tune])"
-    if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in TINY_SUITES:
-        return None, f"tests/test_reproduce.py runs the {argv[2]} suite tiny and checks every section of its report (CI's time)"
-    if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in ("minigrid", "mujoco"):
-        return None, f"tests/test_breadth.py runs the {argv[2]} suite tiny, with its extra (CI's time)"
+    covered = {**dict.fromkeys(TINY_SUITES, "tests/test_reproduce.py"), **dict.fromkeys(("minigrid", "mujoco"), "tests/test_breadth.py")}
+    if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in covered:
+        return None, f"{covered[argv[2]]} runs the {argv[2]} suite tiny and checks its report (CI's time)"
     if script.startswith("ppo_") and script.endswith(".py"):  # every PPO method file takes the same flags
         extra = [*TINY_PPO, "--runs-dir", runs]
     elif script == "train_teacher.py":
