@@ -28,11 +28,11 @@ from common import cli
 from common.cli import RunError, UserError, check_flags, parse_args, run_command
 from common.outputs import writable_dir
 from common.env import make_env
-from experiments import continuous, readme, sections, studies
+from experiments import continuous, readme, sections, store, studies
 from experiments.launch import GridLock, run_grid
-from experiments.report import grid_of, may_replace, write_report
+from experiments.report import grid_of, may_replace, recorded_values, write_report
 from experiments.suites import (CONTINUOUS_RUNNABLE, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
-                                plan_runs, resolve_suite, task_threshold)
+                                plan_runs, resolve_suite, suite_home, task_threshold)
 
 TITLES = {"paper": "StepScorer: the paper's Tables 1 and 2, and the established ways of using the same teacher",
           "sparse": "StepScorer: sparse and delayed rewards", "teacher": "StepScorer: is PRM worth its teacher?",
@@ -162,6 +162,20 @@ def resolve_out_dir(args: Args):
         args.scratch_out = not any(os.path.commonpath([os.path.abspath(args.out_dir), k]) == k for k in kept)
 
 
+def restore_finished(runs: list, args: Args):
+    """A grid an earlier session left unfinished resumes on a fresh clone: the finished runs its committed report's archive holds
+    (this report's, else its suite's) are restored to --runs-dir and not run again. A finished report's runs are not: its suite's
+    command reproduces them."""
+    for folder in dict.fromkeys([args.out_dir, suite_home(args.suite)]):
+        values = recorded_values(folder)
+        if values.get("runs_finished", 0) >= values.get("runs_planned", 0):
+            continue
+        restored = store.restore_runs(os.path.join(folder, store.ARCHIVE), args.runs_dir, {run.name: " ".join(run.command) for run in runs})
+        if restored:
+            print(f"{len(restored)} finished runs of an unfinished grid restored to {args.runs_dir} from "
+                  f"{os.path.relpath(os.path.join(folder, store.ARCHIVE), ROOT)}")
+
+
 def main(args: Args):
     made_by = provenance()  # read now: later edits to the work tree must not change what made this report
     resolve_out_dir(args)
@@ -175,6 +189,8 @@ def main(args: Args):
     lock = None if args.report_only else GridLock(writable_dir(args.runs_dir, "--runs-dir"))
     try:
         runs = plan_runs(args)
+        if not args.report_only:
+            restore_finished(runs, args)
         grid_seconds, failed = (None, []) if args.report_only else run_grid(runs, args, made_by["code_version"])
         rows = write_report(args, grid_seconds, made_by, SECTIONS[args.suite], TITLES[args.suite])
         readme.update(args)

@@ -186,9 +186,10 @@ def recorded_values(out_dir: str) -> dict:
         return json.load(f)
 
 
-def may_replace(args, runs_missing: int | None = None) -> bool:
+def may_replace(args, runs_missing: int | None = None, finished: list | None = None) -> bool:
     """Whether this report may write over the files in --out-dir (common.outputs): where none is there, with --overwrite, in the
-    scratch folder of a grid that is not its suite's own, or as the same grid's report from all its runs. Otherwise a UserError
+    scratch folder of a grid that is not its suite's own, as the same grid's report from all its runs, or, while that grid is
+    unfinished, from every run its archive there holds (finished: the names of this report's runs). Otherwise a UserError
     saying why; runs_missing None (before the grid has run) checks the grid alone."""
     held = [name for name in REPORT_FILES if os.path.exists(os.path.join(args.out_dir, name))]
     if args.overwrite or getattr(args, "scratch_out", False) or not (held or glob.glob(os.path.join(args.out_dir, "*.png"))):
@@ -198,6 +199,11 @@ def may_replace(args, runs_missing: int | None = None) -> bool:
         differ = ", ".join(f"{k} {recorded.get(k)!r}" for k, v in grid_of(args).items() if recorded.get(k) != v) if recorded else "no grid"
         raise UserError(f"{args.out_dir} holds the report of another grid ({differ}): not replaced (give --overwrite, or another "
                         "--out-dir; nothing was written)")
+    archive = os.path.join(args.out_dir, store.ARCHIVE)
+    held_runs = store.archive_names(archive) if os.path.exists(archive) else set()
+    if runs_missing and finished is not None and held_runs <= set(finished) \
+            and recorded_values(args.out_dir).get("runs_finished", 0) < recorded_values(args.out_dir).get("runs_planned", 0):
+        return True  # an unfinished grid's report, replaced by one that reads every run it read and more
     if runs_missing:
         raise UserError(f"{runs_missing} of this grid's runs are missing: the report in {args.out_dir} is not replaced by a report of "
                         "fewer runs (give --overwrite to write it anyway; nothing was written)")
@@ -205,8 +211,9 @@ def may_replace(args, runs_missing: int | None = None) -> bool:
 
 
 def write_report(args, grid_seconds: float | None, made: dict, sections: list, title: str) -> list:
-    """Every section in order, the family adjusted, report.md and runs.csv written, the archive written from a complete runs
-    folder. It replaces a report in --out-dir only as may_replace allows: the same grid's, from all its runs."""
+    """Every section in order, the family adjusted, report.md and runs.csv written, the archive of its finished runs beside
+    them. It replaces a report in --out-dir only as may_replace allows: the same grid's, from all its runs (or, while the grid is
+unfinished, from more of them); the archive holds every finished run, so a later session's grid restores them."""
     cells = plan_cells(args)
     runs = [cell.run(seed) for cell in cells for seed in cell_seeds(cell, args.seeds)]
     archive = os.path.join(args.out_dir, store.ARCHIVE)
@@ -214,7 +221,8 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
     folder = source_folder(runs, args, archive if os.path.exists(archive) else os.path.join(suite_home(args.suite), store.ARCHIVE))
     teachers = {c.teacher_file: teacher_info(c.teacher_file) for c in cells if c.teacher_file}
     rows = collect_rows(runs, folder, args, {path: t["cost"] for path, t in teachers.items()})
-    replace = may_replace(args, len(runs) - len(rows))
+    finished = [run.name for run in runs if is_finished(run, folder)]
+    replace = may_replace(args, len(runs) - len(rows), finished)
     ctx = Context(args, cells, runs, rows, folder, Family(args.bootstrap_resamples), made, grid_seconds, teachers, replace=replace)
     ctx.values.update(grid=grid_of(args), runs_planned=len(runs), runs_finished=len(rows), seeds=len(args.seeds),
                       steps=f"{args.total_timesteps // 1000}k",
@@ -228,8 +236,11 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
         lines += ["", "## Discussion", ""] + discussion
     write_file(os.path.join(args.out_dir, "report.md"), "\n".join(lines) + "\n", replace)
     write_runs_csv(rows, os.path.join(args.out_dir, "runs.csv"), replace)
-    if len(rows) == len(runs):  # every run's data, from wherever it was read
-        store.write_archive(archive, folder, [run.name for run in runs], replace)
+    held = store.archive_names(archive) if os.path.exists(archive) else set()
+    if finished and held <= set(finished):  # every finished run's data, from wherever it was read; never an archive of fewer
+        store.write_archive(archive, folder, finished, replace)
+    elif held - set(finished):
+        print(f"{archive} is kept as it is: it holds {len(held - set(finished))} runs this report lacks")
     write_json(os.path.join(args.out_dir, "values.json"), ctx.values, replace, indent=1, sort_keys=True)
     print(f"report written to {os.path.join(args.out_dir, 'report.md')}")
     return rows

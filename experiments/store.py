@@ -3,7 +3,8 @@
 A report commits the data behind every number it prints: each run's episodes.csv, eval.csv, updates.csv, summary.json
 and command.txt, in results/<suite>/runs.tar.xz. The archive is written reproducibly (sorted members, no times, no
 owners, xz preset 9), so rewriting it from the same runs gives the same bytes, and --report-only on a clone with no
-runs/ reads it instead of a runs folder.
+runs/ reads it instead of a runs folder. A grid a session left unfinished commits the archive of its finished runs, and a
+later session's grid, on a fresh clone, restores them from it (restore_runs) instead of running them again.
 """
 
 import io
@@ -51,3 +52,26 @@ def extract_archive(path: str) -> str:
     with tarfile.open(path, "r:xz") as tar:
         tar.extractall(folder, filter="data")  # plain files only: a member can write nowhere else
     return folder
+
+
+def restore_runs(path: str, runs_dir: str, commands: dict) -> list:
+    """The runs the archive at path holds, made by the command commands names for them, whose folder runs_dir lacks: their kept
+    files written there (command.txt last, which makes a run finished), so a grid resumes from its committed archive. The names
+    restored; a folder already there, even an unfinished run's, is left as it is."""
+    if not os.path.exists(path):
+        return []
+    restored = []
+    with tarfile.open(path, "r:xz") as tar:
+        members = {member.name: member for member in tar.getmembers() if member.isfile()}
+        for name, command in sorted(commands.items()):
+            held = members.get(f"{name}/command.txt")
+            if held is None or os.path.exists(os.path.join(runs_dir, name)):
+                continue
+            if tar.extractfile(held).read().decode().strip() != command:
+                continue  # made by another command: the grid runs it again
+            os.makedirs(os.path.join(runs_dir, name))
+            for kept in KEPT:
+                if f"{name}/{kept}" in members:
+                    write_file(os.path.join(runs_dir, name, kept), tar.extractfile(members[f"{name}/{kept}"]).read())
+            restored.append(name)
+    return restored

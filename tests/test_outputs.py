@@ -12,7 +12,7 @@ import reproduce
 import tune
 from common import cli, outputs
 from common.cli import UserError
-from experiments import launch, readme, report, suites
+from experiments import launch, readme, report, store, suites
 from tests.helpers import ROOT, run_in_process, run_script
 
 TINY_GRID = ["--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "2048", "--workers", "2", "--bootstrap-resamples", "100"]
@@ -180,6 +180,18 @@ def test_another_grids_report_is_refused_before_any_run_and_the_same_grid_with_f
     assert report.may_replace(args) and report.may_replace(args, 0)
     with pytest.raises(UserError, match="2 of this grid's runs are missing: the report in .* is not replaced"):
         report.may_replace(args, 2)
+    # an unfinished grid's report is replaced by one from every run its archive holds and more, never from fewer
+    for name in ("a__seed1", "b__seed1"):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        (tmp_path / "runs" / name / "summary.json").write_text("{}")
+    store.write_archive(str(out / store.ARCHIVE), str(tmp_path / "runs"), ["a__seed1"])
+    (out / "values.json").write_text(json.dumps({"grid": report.grid_of(args), "runs_planned": 4, "runs_finished": 1}))
+    assert report.may_replace(args, 2, ["a__seed1", "b__seed1"])
+    with pytest.raises(UserError, match="2 of this grid's runs are missing"):
+        report.may_replace(args, 2, ["b__seed1", "c__seed1"])  # a run the committed report read is gone
+    (out / "values.json").write_text(json.dumps({"grid": report.grid_of(args), "runs_planned": 4, "runs_finished": 4}))
+    with pytest.raises(UserError, match="2 of this grid's runs are missing"):
+        report.may_replace(args, 2, ["a__seed1", "b__seed1"])  # a finished grid's report is never replaced by a lesser one
     args.overwrite = True
     assert report.may_replace(args, 2)
     (out / "values.json").unlink()  # a report that records no grid is another grid's

@@ -374,6 +374,30 @@ def test_a_report_rewritten_from_its_archive_alone_is_the_same_and_never_replace
 
 
 @pytest.mark.slow
+def test_an_unfinished_grid_commits_its_finished_runs_and_a_fresh_clone_resumes_from_them(tmp_path):
+    runs, out, grid = tmp_path / "runs", tmp_path / "out", ["--methods", "ppo", *TINY[3:]]
+    assert run_script("reproduce.py", *grid, "--runs-dir", str(runs), "--out-dir", str(out)).returncode == 0
+    shutil.rmtree(out)
+    shutil.rmtree(runs / "LunarLander-v3__ppo__2k__seed2")  # a session ended with one of the two runs finished
+    partial = run_script("reproduce.py", *grid, "--report-only", "--runs-dir", str(runs), "--out-dir", str(out))
+    assert partial.returncode == 0 and ": 2 runs, 1 finished" in (out / "report.md").read_text(), partial.stderr
+    assert store.archive_names(str(out / "runs.tar.xz")) == {"LunarLander-v3__ppo__2k__seed1"}
+    kept = (runs / "LunarLander-v3__ppo__2k__seed1" / "eval.csv").read_text()
+    shutil.rmtree(runs)  # the next session's fresh clone: only what was committed
+    resumed = run_script("reproduce.py", *grid, "--runs-dir", str(runs), "--out-dir", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "1 finished runs of an unfinished grid restored" in resumed.stdout
+    assert "1 of 2 runs already finished; running 1" in resumed.stdout
+    assert (runs / "LunarLander-v3__ppo__2k__seed1" / "eval.csv").read_text() == kept  # restored, not run again
+    assert ": 2 runs, 2 finished" in (out / "report.md").read_text() and len(store.archive_names(str(out / "runs.tar.xz"))) == 2
+    # a finished grid's archive is the data behind its report, not a cache: its suite's command runs it again
+    args = reproduce.Args(methods=("ppo",), seeds=(1, 2), total_timesteps=2048, out_dir=str(out), runs_dir=str(tmp_path / "new"))
+    suites.resolve_suite(args)
+    reproduce.restore_finished(suites.plan_runs(args), args)
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.slow
 def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeypatch):
     broken = suites.Method("broken", ("ppo_baseline.py", "--num-steps", "-1"), False)
     monkeypatch.setitem(suites.METHODS, "broken", broken)
