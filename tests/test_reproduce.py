@@ -13,7 +13,7 @@ import pytest
 
 import reproduce
 from common.cli import RunError, UserError
-from experiments import collect, readme, sections, stats, store, suites, tables
+from experiments import collect, readme, sections, stats, store, studies, suites, tables
 from experiments.report import grid_of
 from tests.helpers import TINY_SUITES, run_in_process, run_pids, run_script
 
@@ -412,16 +412,19 @@ def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeyp
 
 @pytest.mark.slow
 @pytest.mark.parametrize("suite", TINY_SUITES)
-def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite):
+def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch):
     args = reproduce.Args(suite=suite, seeds=(1, 2), total_timesteps=1024, matched_budget_steps=2048, workers=2, seeds_per_process=2,
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
     if suite == "sparse":  # half its methods, CI's time: a guide that acts (its † rows), a clone scored alone, PRM and its alpha
         args.methods = ("ppo", "prm", "jsrl", "bc-only")
+    mp = monkeypatch
     if suite == "continuous":  # a smaller sweep: one alpha beside 1 for each way of charging the regret
-        import experiments.suites as module
-
-        mp = pytest.MonkeyPatch()
-        mp.setattr(module, "CONTINUOUS_ALPHAS", (0.1, 1.0))
+        mp.setattr(suites, "CONTINUOUS_ALPHAS", (0.1, 1.0))
+    if suite == "teacher":  # half its cells, CI's time: one ladder rung beside the shipped teacher, one alpha beside 1 with each
+        mp.setattr(suites, "LADDER_RUNGS", (suites.WEAK_RUNG,))
+        for module in (suites, studies):
+            mp.setattr(module, "ALPHAS", (1.0, 3.0))
+            mp.setattr(module, "WEAK_ALPHAS", (1.0, 3.0))
     rows = reproduce.main(args)
     report = (tmp_path / "out" / "report.md").read_text()
     assert "missing run" not in report and len(rows) == len(suites.plan_runs(suites.resolve_suite(args)))
@@ -435,8 +438,8 @@ def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite):
     for text in expected:
         assert text in report, text
     assert "Holm" in report and "the smallest p 2 runs against 2 can give is 0.333" in report
+    mp.undo()
     if suite == "continuous":
-        mp.undo()
         values = json.loads((tmp_path / "out" / "values.json").read_text())
         assert values["sweep:Pendulum-v1:counts"].endswith("of its 6 cells end above PPO, 0 below, 6 not distinguishable from it")
 
