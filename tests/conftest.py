@@ -17,3 +17,9 @@ def pytest_runtest_logreport(report):
 def pytest_collectreport(report):
     """A module skipped whole at collection (a module-level importorskip of an extra) is written too: its path reruns it."""
     pytest_runtest_logreport(report)
+
+
+def pytest_collection_modifyitems(items):
+    """The slow tests (whole runs) first, in their own order: with a test process a core (pytest-xdist), the quick ones then fill
+    in beside the last slow one, instead of one core idling while the other runs it alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

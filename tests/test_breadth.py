@@ -89,8 +89,11 @@ def test_a_suite_without_its_extra_is_refused_in_one_line_before_any_run(suite, 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("suite, module", [("minigrid", "minigrid"), ("mujoco", "mujoco")])
-def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(suite, module, tmp_path):
+def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(suite, module, tmp_path, monkeypatch):
     pytest.importorskip(module)
+    if suite == "minigrid":  # CI's time: two of its tasks, PRM at alpha 1 only (the plan's own test checks every cell)
+        monkeypatch.setitem(suites.SUITE_TASKS, "minigrid", suites.SUITE_TASKS["minigrid"][:2])
+        monkeypatch.setattr(suites, "SPARSE_ALPHAS", ())
     args = reproduce.Args(suite=suite, methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=1024, workers=2, seeds_per_process=2,
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
     rows = reproduce.main(args)

@@ -51,6 +51,8 @@ def shrunk(command: str, scratch: str):
         return None, "needs the track extra (wandb)"
     if script == "tune.py" and importlib.util.find_spec("optuna") is None:
         return None, "needs the tune extra (optuna, ray[tune])"
+    if without_size_and_output(argv) != argv and without_size_and_output(argv) in [shlex.split(c)[1:] for c in readme_commands()]:
+        return None, f"`python {shlex.join(without_size_and_output(argv))}`, which README shows too, runs it small (CI's time)"
     covered = {**dict.fromkeys(TINY_SUITES, "tests/test_reproduce.py"), **dict.fromkeys(("minigrid", "mujoco"), "tests/test_breadth.py")}
     if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in covered:
         return None, f"{covered[argv[2]]} runs the {argv[2]} suite tiny and checks its report (CI's time)"
@@ -89,6 +91,17 @@ def shrunk(command: str, scratch: str):
     else:
         raise AssertionError(f"README shows `{command}`: teach tests/test_readme.py how to run {script} small")
     return argv + extra, None
+
+
+def without_size_and_output(argv: list) -> list:
+    """argv less the flags that only set a run's size and where its table goes, which the shrinking replaces anyway."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip or arg in ("--total-timesteps", "--out"):
+            skip = not skip
+            continue
+        kept.append(arg)
+    return kept
 
 
 def scratch_agent(scratch: str) -> str:

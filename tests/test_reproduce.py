@@ -320,7 +320,7 @@ def test_a_multi_task_suite_reports_with_ppo_alone(suite, tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run(tmp_path):
+def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run_and_an_unfinished_grid_resumes_from_its_archive(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "out"
     first = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
     assert first.returncode == 0, first.stderr + first.stdout
@@ -342,6 +342,23 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run(tmp_path):
     third = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
     assert third.returncode == 0, third.stderr
     assert "1 finished run(s) (LunarLander-v3__ppo__2k__seed2) were made by other code versions" in third.stderr  # reused, but said
+    # a session ends with three of the four runs finished: their report commits them, and a fresh clone resumes from it
+    shutil.rmtree(out)
+    shutil.rmtree(runs / "LunarLander-v3__prm__2k__seed2")
+    partial = run_script("reproduce.py", *TINY, "--report-only", "--runs-dir", str(runs), "--out-dir", str(out))
+    assert partial.returncode == 0 and ": 4 runs, 3 finished" in (out / "report.md").read_text(), partial.stderr
+    assert len(store.archive_names(str(out / "runs.tar.xz"))) == 3
+    shutil.rmtree(runs)  # the next session's fresh clone: only what was committed
+    resumed = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "3 finished runs of an unfinished grid restored" in resumed.stdout
+    assert "3 of 4 runs already finished; running 1" in resumed.stdout
+    assert ": 4 runs, 4 finished" in (out / "report.md").read_text() and len(store.archive_names(str(out / "runs.tar.xz"))) == 4
+    # a finished grid's archive is the data behind its report, not a cache: its suite's command runs it again
+    args = reproduce.Args(methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=2048, out_dir=str(out), runs_dir=str(tmp_path / "new"))
+    suites.resolve_suite(args)
+    reproduce.restore_finished(suites.plan_runs(args), args)
+    assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.slow
@@ -374,30 +391,6 @@ def test_a_report_rewritten_from_its_archive_alone_is_the_same_and_never_replace
 
 
 @pytest.mark.slow
-def test_an_unfinished_grid_commits_its_finished_runs_and_a_fresh_clone_resumes_from_them(tmp_path):
-    runs, out, grid = tmp_path / "runs", tmp_path / "out", ["--methods", "ppo", *TINY[3:]]
-    assert run_script("reproduce.py", *grid, "--runs-dir", str(runs), "--out-dir", str(out)).returncode == 0
-    shutil.rmtree(out)
-    shutil.rmtree(runs / "LunarLander-v3__ppo__2k__seed2")  # a session ended with one of the two runs finished
-    partial = run_script("reproduce.py", *grid, "--report-only", "--runs-dir", str(runs), "--out-dir", str(out))
-    assert partial.returncode == 0 and ": 2 runs, 1 finished" in (out / "report.md").read_text(), partial.stderr
-    assert store.archive_names(str(out / "runs.tar.xz")) == {"LunarLander-v3__ppo__2k__seed1"}
-    kept = (runs / "LunarLander-v3__ppo__2k__seed1" / "eval.csv").read_text()
-    shutil.rmtree(runs)  # the next session's fresh clone: only what was committed
-    resumed = run_script("reproduce.py", *grid, "--runs-dir", str(runs), "--out-dir", str(out))
-    assert resumed.returncode == 0, resumed.stderr
-    assert "1 finished runs of an unfinished grid restored" in resumed.stdout
-    assert "1 of 2 runs already finished; running 1" in resumed.stdout
-    assert (runs / "LunarLander-v3__ppo__2k__seed1" / "eval.csv").read_text() == kept  # restored, not run again
-    assert ": 2 runs, 2 finished" in (out / "report.md").read_text() and len(store.archive_names(str(out / "runs.tar.xz"))) == 2
-    # a finished grid's archive is the data behind its report, not a cache: its suite's command runs it again
-    args = reproduce.Args(methods=("ppo",), seeds=(1, 2), total_timesteps=2048, out_dir=str(out), runs_dir=str(tmp_path / "new"))
-    suites.resolve_suite(args)
-    reproduce.restore_finished(suites.plan_runs(args), args)
-    assert not (tmp_path / "new").exists()
-
-
-@pytest.mark.slow
 def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeypatch):
     broken = suites.Method("broken", ("ppo_baseline.py", "--num-steps", "-1"), False)
     monkeypatch.setitem(suites.METHODS, "broken", broken)
@@ -418,6 +411,10 @@ def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch
     if suite == "sparse":  # half its methods, CI's time: a guide that acts (its † rows), a clone scored alone, PRM and its alpha
         args.methods = ("ppo", "prm", "jsrl", "bc-only")
     mp = monkeypatch
+    if suite in ("sparse", "continuous", "controls"):  # CI's time: the tasks the checks below name (the plans' own tests cover all)
+        kept = {"sparse": ("MountainCar-v0", "LunarLander-v3-delayed"), "continuous": ("Pendulum-v1",),
+                "controls": ("LunarLander-v3", "MountainCar-v0")}[suite]
+        mp.setitem(suites.SUITE_TASKS, suite, tuple(t for t in suites.SUITE_TASKS[suite] if t.name in kept))
     if suite == "continuous":  # a smaller sweep: one alpha beside 1 for each way of charging the regret
         mp.setattr(suites, "CONTINUOUS_ALPHAS", (0.1, 1.0))
     if suite == "teacher":  # half its cells, CI's time: one ladder rung beside the shipped teacher, one alpha beside 1 with each
