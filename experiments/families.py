@@ -47,9 +47,22 @@ def family_tasks(family: str) -> list:
     return tasks
 
 
-def read_runs(suite: str) -> list:
-    path = os.path.join(ROOT, SUITE_OUT[suite], "runs.csv")
+def unfinished(suite: str) -> str | None:
+    """'N of M runs' where the suite's committed report is of a grid still running, else None."""
+    path = os.path.join(ROOT, SUITE_OUT[suite], "values.json")
     if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        values = json.load(f)
+    done, planned = values.get("runs_finished", 0), values.get("runs_planned", 0)
+    return f"{done} of {planned} runs" if done < planned else None
+
+
+def read_runs(suite: str) -> list:
+    """The suite's committed runs; none while its grid is unfinished, whose cells finished so far would decide which methods
+    count on a task and on what seeds."""
+    path = os.path.join(ROOT, SUITE_OUT[suite], "runs.csv")
+    if not os.path.exists(path) or unfinished(suite):
         return []
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -103,7 +116,9 @@ def main(args: Args) -> dict:
         everything.update(by_task)
         missing = [name for name, scores in by_task.items() if not scores]
         values[f"{family}:tasks"] = f"{len(by_task) - len(missing)} of its {len(by_task)} tasks run"
-        lines += [f"## {family}", "", "Tasks: " + ", ".join(f"{n}{' (not yet run)' if n in missing else ''}" for n in by_task) + ".", ""]
+        running = {task.name: unfinished(suite) for suite, task in family_tasks(family)}
+        lines += [f"## {family}", "", "Tasks: " + ", ".join(n + (f" (its grid unfinished, {running[n]})" if running[n] else " (not yet run)"
+                                                               if n in missing else "") for n in by_task) + ".", ""]
         rows = aggregate_rows(by_task, args.bootstrap_resamples, values, family)
         values[f"{family}:line"] = summary_line(rows)
         lines += table(HEADER, rows) + [""] if rows else ["No runs yet.", ""]

@@ -117,6 +117,11 @@ def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teache
     scores = families.task_scores("sparse", suites.MOUNTAIN_CAR, {"MountainCar-v0": -200.0})
     assert set(scores) == {"ppo", "prm"} and list(scores["ppo"]) == [0.0, 1.0, 0.5, 0.5] and list(scores["prm"]) == [0.8, 0.9, 1.0, 1.0]
     assert families.task_scores("sparse", suites.ACROBOT, {}) == {}  # no runs: not yet run, and no teacher read
+    (tmp_path / "results" / "sparse" / "values.json").write_text(json.dumps({"runs_planned": 9, "runs_finished": 8}))
+    assert families.task_scores("sparse", suites.MOUNTAIN_CAR, {"MountainCar-v0": -200.0}) == {}  # a grid still running: none yet
+    assert families.unfinished("sparse") == "8 of 9 runs"
+    (tmp_path / "results" / "sparse" / "values.json").write_text(json.dumps({"runs_planned": 9, "runs_finished": 9}))
+    assert set(families.task_scores("sparse", suites.MOUNTAIN_CAR, {"MountainCar-v0": -200.0})) == {"ppo", "prm"}
     values = {}
     rows = families.aggregate_rows({"MountainCar-v0": scores, "Acrobot-v1": {}}, 200, values, "sparse")
     assert [r[0] for r in rows] == [suites.METHODS["prm"].label, suites.METHODS["ppo"].label]  # the highest IQM first

@@ -4,7 +4,6 @@ archive (a report rewritten from it alone), what no command may destroy, the loc
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 
@@ -460,27 +459,12 @@ def test_the_generic_launcher_runs_any_command_over_seeds_and_resumes(tmp_path):
     assert refused.returncode == 2 and "--command must not give a seed" in refused.stderr
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 @pytest.mark.xdist_group("ray")  # one local Ray cluster at a time (pytest -n: the same test process)
-def test_grid_on_a_local_ray_cluster_gathers_the_episode_files(tmp_path):
-    pytest.importorskip("ray")
-    ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
-    port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    subprocess.run([ray_cli, "start", "--head", "--port", str(port), "--num-cpus", "2", "--include-dashboard=false",
-                    "--disable-usage-stats"], check=True, capture_output=True, env=env, timeout=120)
-    try:
-        result = run_script("reproduce.py", "--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "2048",
-                            "--bootstrap-resamples", "200", "--ray", f"127.0.0.1:{port}",
-                            "--runs-dir", str(tmp_path / "runs"), "--out-dir", str(tmp_path / "out"))
-    finally:
-        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, env=env, timeout=120)
+def test_grid_on_a_local_ray_cluster_gathers_the_episode_files(tmp_path, ray_address):
+    result = run_script("reproduce.py", "--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "2048",
+                        "--bootstrap-resamples", "200", "--ray", ray_address,
+                        "--runs-dir", str(tmp_path / "runs"), "--out-dir", str(tmp_path / "out"))
     assert result.returncode == 0, result.stderr[-2000:]
     for seed in (1, 2):
         folder = tmp_path / "runs" / f"LunarLander-v3__ppo__2k__seed{seed}"

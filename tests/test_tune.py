@@ -7,7 +7,6 @@ import importlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -303,24 +302,14 @@ def test_sigterm_stops_the_running_trial_and_its_run_within_seconds(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("ray")  # one local Ray cluster at a time (pytest -n: the same test process)
-def test_the_ray_tune_path_runs_trials_through_optuna_search_on_a_local_ray_cluster(tmp_path):
+def test_the_ray_tune_path_runs_trials_through_optuna_search_on_a_local_ray_cluster(tmp_path, ray_address):
     pytest.importorskip("ray.tune")
     optuna = pytest.importorskip("optuna")
-    ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    subprocess.run([ray_cli, "start", "--head", "--port", str(port), "--num-cpus", "2", "--include-dashboard=false",
-                    "--disable-usage-stats"], check=True, capture_output=True, env=env, timeout=120)
     storage = f"sqlite:///{tmp_path / 'ray.db'}"
-    try:
-        # one trial after the other, two seeds each: the second is pruned after its first seed if it is below the first's there
-        result = run_script("tune.py", "--method", "ppo", "--env-id", "CartPole-v1", "--seeds", "1", "2", "--n-trials", "2", *TINY,
-                            "--workers", "1", "--pruner-startup-trials", "1", "--storage", storage, "--runs-dir", str(tmp_path / "runs"),
-                            "--ray", f"127.0.0.1:{port}")
-    finally:
-        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, env=env, timeout=120)
+    # one trial after the other, two seeds each: the second is pruned after its first seed if it is below the first's there
+    result = run_script("tune.py", "--method", "ppo", "--env-id", "CartPole-v1", "--seeds", "1", "2", "--n-trials", "2", *TINY,
+                        "--workers", "1", "--pruner-startup-trials", "1", "--storage", storage, "--runs-dir", str(tmp_path / "runs"),
+                        "--ray", ray_address)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "on Ray at" in result.stdout and "best: trial" in result.stdout
     first, second = optuna.load_study(study_name="ppo__CartPole-v1__512", storage=storage).trials
