@@ -6,6 +6,7 @@ import glob
 import json
 import os
 import re
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,9 +100,17 @@ def header(ctx: Context, title: str) -> list:
              "- the runs were made by code version(s) " + ", ".join(f"`{v}`" for v in versions) + " on CPU(s) " + ", ".join(cpus)
              + " (runs are bitwise reproducible on one CPU model, not across models: float kernels differ)"]
     finished = {(r["task"], r["cell"], r["seed"]) for r in ctx.rows}
-    for run in ctx.runs:
-        if (run.cell.task.name, run.cell.key, run.seed) not in finished:
-            lines.append(f"- **missing run** {run.name}")
+    missing = [run for run in ctx.runs if (run.cell.task.name, run.cell.key, run.seed) not in finished]
+    if missing:
+        lines.append(f"- **unfinished**: {len(missing)} of the grid's {len(ctx.runs)} runs are not here; every table below is of the "
+                     "finished ones, and this report's command without --report-only restores them (from its archive, on a fresh "
+                     "clone too) and makes the rest")
+    planned, cells = Counter((run.cell.task.name, run.cell.key) for run in ctx.runs), {}
+    for run in missing:
+        cells.setdefault((run.cell.task.name, run.cell.key), []).append(run)
+    for (task, key), runs in cells.items():  # a cell none of whose runs has finished in one line, else each missing run
+        lines += [f"- **not yet run** {task} {key}, all {len(runs)} seeds"] if len(runs) == planned[(task, key)] and len(runs) > 1 \
+            else [f"- **missing run** {run.name}" for run in runs]
     return lines
 
 

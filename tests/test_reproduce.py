@@ -341,17 +341,20 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run_and_an_unf
     third = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
     assert third.returncode == 0, third.stderr
     assert "1 finished run(s) (LunarLander-v3__ppo__2k__seed2) were made by other code versions" in third.stderr  # reused, but said
-    # a session ends with three of the four runs finished: their report commits them, and a fresh clone resumes from it
+    # a session ends with PPO's two runs finished and PRM's not begun: their report commits them, and a fresh clone resumes from it
     shutil.rmtree(out)
-    shutil.rmtree(runs / "LunarLander-v3__prm__2k__seed2")
+    for seed in (1, 2):
+        shutil.rmtree(runs / f"LunarLander-v3__prm__2k__seed{seed}")
     partial = run_script("reproduce.py", *TINY, "--report-only", "--runs-dir", str(runs), "--out-dir", str(out))
-    assert partial.returncode == 0 and ": 4 runs, 3 finished" in (out / "report.md").read_text(), partial.stderr
-    assert len(store.archive_names(str(out / "runs.tar.xz"))) == 3
+    text = (out / "report.md").read_text()
+    assert partial.returncode == 0 and ": 4 runs, 2 finished" in text and "**unfinished**: 2 of the grid's 4 runs" in text, partial.stderr
+    assert "**not yet run** LunarLander-v3 prm__2k, all 2 seeds" in text and "missing run" not in text
+    assert len(store.archive_names(str(out / "runs.tar.xz"))) == 2
     shutil.rmtree(runs)  # the next session's fresh clone: only what was committed
     resumed = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
     assert resumed.returncode == 0, resumed.stderr
-    assert "3 finished runs of an unfinished grid restored" in resumed.stdout
-    assert "3 of 4 runs already finished; running 1" in resumed.stdout
+    assert "2 finished runs of an unfinished grid restored" in resumed.stdout
+    assert "2 of 4 runs already finished; running 2" in resumed.stdout
     assert ": 4 runs, 4 finished" in (out / "report.md").read_text() and len(store.archive_names(str(out / "runs.tar.xz"))) == 4
     # a finished grid's archive is the data behind its report, not a cache: its suite's command runs it again
     args = reproduce.Args(methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=2048, out_dir=str(out), runs_dir=str(tmp_path / "new"))
@@ -387,6 +390,7 @@ def test_a_report_rewritten_from_its_archive_alone_is_the_same_and_never_replace
     assert (out / "report.md").read_text() == report
     assert run_script("reproduce.py", *more, "--overwrite").returncode == 0
     assert "**missing run** LunarLander-v3__prm__2k__seed3" in (out / "report.md").read_text()
+    assert "**unfinished**: 3 of the grid's 6 runs are not here" in (out / "report.md").read_text()
 
 
 @pytest.mark.slow
