@@ -222,7 +222,7 @@ def may_replace(args, runs_missing: int | None = None, finished: list | None = N
 def write_report(args, grid_seconds: float | None, made: dict, sections: list, title: str) -> list:
     """Every section in order, the family adjusted, report.md and runs.csv written, the archive of its finished runs beside
     them. It replaces a report in --out-dir only as may_replace allows: the same grid's, from all its runs (or, while the grid is
-unfinished, from more of them); the archive holds every finished run, so a later session's grid restores them."""
+    unfinished, from more of them); the archive holds every finished run, so a later session's grid restores them."""
     cells = plan_cells(args)
     runs = [cell.run(seed) for cell in cells for seed in cell_seeds(cell, args.seeds)]
     archive = os.path.join(args.out_dir, store.ARCHIVE)
