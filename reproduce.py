@@ -30,7 +30,7 @@ from common.outputs import writable_dir
 from common.env import make_env
 from experiments import continuous, readme, sections, store, studies
 from experiments.launch import GridLock, run_grid
-from experiments.report import grid_of, may_replace, recorded_values, write_report
+from experiments.report import grid_of, may_replace, unfinished, write_report
 from experiments.suites import (CONTINUOUS_RUNNABLE, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
                                 plan_runs, resolve_suite, suite_home, task_threshold)
 
@@ -167,8 +167,7 @@ def restore_finished(runs: list, args: Args):
     (this report's, else its suite's) are restored to --runs-dir and not run again. A finished report's runs are not: its suite's
     command reproduces them."""
     for folder in dict.fromkeys([args.out_dir, suite_home(args.suite)]):
-        values = recorded_values(folder)
-        if values.get("runs_finished", 0) >= values.get("runs_planned", 0):
+        if not unfinished(folder):
             continue
         restored = store.restore_runs(os.path.join(folder, store.ARCHIVE), args.runs_dir, {run.name: " ".join(run.command) for run in runs})
         if restored:

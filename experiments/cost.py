@@ -2,6 +2,9 @@
 ran once), from the committed runs.csv files; written to results/cost.json, which README's cost line is generated from.
 
     python -m experiments.cost
+
+A suite whose grid is unfinished (its report written before all its runs had finished) is counted once it has finished; its
+runs so far are listed apart (unfinished_suites).
 """
 
 import csv
@@ -12,6 +15,7 @@ from dataclasses import dataclass
 
 from common.cli import parse_args, run_command
 from common.outputs import claim, command_line, regenerates, write_json
+from experiments.report import unfinished
 from experiments.suites import ROOT, SUITE_OUT
 
 TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for today's suites
@@ -32,14 +36,18 @@ def pack_seconds(path: str) -> dict:
 
 
 def main(args: Args) -> dict:
-    suites, every = {}, {}
+    suites, every, running = {}, {}, {}
     for suite, folder in SUITE_OUT.items():
         for path in glob.glob(os.path.join(ROOT, folder, "runs.csv")):
             packs = pack_seconds(path)
+            if unfinished(os.path.join(ROOT, folder)):  # counted once its grid has finished: its runs so far apart
+                running[suite] = round(sum(packs.values()) / 60, 1)
+                continue
             suites[suite] = round(sum(packs.values()) / 60, 1)
             every.update(packs)
     value = dict(command=args.command, suites=suites, process_minutes=round(sum(every.values()) / 60, 1),
-                 summed_over_reports=round(sum(suites.values()), 1), target_process_minutes=TARGET_PROCESS_MINUTES)
+                 summed_over_reports=round(sum(suites.values()), 1), target_process_minutes=TARGET_PROCESS_MINUTES,
+                 unfinished_suites=running)
     write_json(args.out, value, args.replace, indent=1)
     print(f"{value['process_minutes']} process-minutes, each run counted once ({value['summed_over_reports']} summed over the reports)")
     return value

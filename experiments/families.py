@@ -16,6 +16,7 @@ import numpy as np
 from common.cli import check_flags, parse_args, run_command
 from common.outputs import claim, command_line, regenerates, write_file, write_json
 from experiments.baselines import load as random_returns
+from experiments.report import unfinished as report_unfinished
 from experiments.stats import aggregate_iqm
 from experiments.suites import METHODS, ROOT, SUITE_OUT, SUITE_STEPS, SUITE_TASKS, Cell, shipped_teacher
 from experiments.tables import table
@@ -48,14 +49,7 @@ def family_tasks(family: str) -> list:
 
 
 def unfinished(suite: str) -> str | None:
-    """'N of M runs' where the suite's committed report is of a grid still running, else None."""
-    path = os.path.join(ROOT, SUITE_OUT[suite], "values.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        values = json.load(f)
-    done, planned = values.get("runs_finished", 0), values.get("runs_planned", 0)
-    return f"{done} of {planned} runs" if done < planned else None
+    return report_unfinished(os.path.join(ROOT, SUITE_OUT[suite]))
 
 
 def read_runs(suite: str) -> list:

@@ -195,6 +195,13 @@ def recorded_values(out_dir: str) -> dict:
         return json.load(f)
 
 
+def unfinished(out_dir: str) -> str | None:
+    """'N of M runs' where the report in out_dir is of a grid still running (written before all its runs had finished), else None."""
+    values = recorded_values(out_dir)
+    done, planned = values.get("runs_finished", 0), values.get("runs_planned", 0)
+    return f"{done} of {planned} runs" if done < planned else None
+
+
 def may_replace(args, runs_missing: int | None = None, finished: list | None = None) -> bool:
     """Whether this report may write over the files in --out-dir (common.outputs): where none is there, with --overwrite, in the
     scratch folder of a grid that is not its suite's own, as the same grid's report from all its runs, or, while that grid is
