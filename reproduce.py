@@ -166,10 +166,11 @@ def restore_finished(runs: list, args: Args):
     """A grid an earlier session left unfinished resumes on a fresh clone: the finished runs its committed report's archive holds
     (this report's, else its suite's) are restored to --runs-dir and not run again. A finished report's runs are not: its suite's
     command reproduces them."""
+    commands = {run.name: " ".join(run.command) for run in runs}
     for folder in dict.fromkeys([args.out_dir, suite_home(args.suite)]):
         if not unfinished(folder):
             continue
-        restored = store.restore_runs(os.path.join(folder, store.ARCHIVE), args.runs_dir, {run.name: " ".join(run.command) for run in runs})
+        restored = store.restore_runs(os.path.join(folder, store.ARCHIVE), args.runs_dir, commands)
         if restored:
             print(f"{len(restored)} finished runs of an unfinished grid restored to {args.runs_dir} from "
                   f"{os.path.relpath(os.path.join(folder, store.ARCHIVE), ROOT)}")

@@ -42,9 +42,9 @@ def main(args: Args) -> dict:
             packs = pack_seconds(path)
             if unfinished(os.path.join(ROOT, folder)):  # counted once its grid has finished: its runs so far apart
                 running[suite] = round(sum(packs.values()) / 60, 1)
-                continue
-            suites[suite] = round(sum(packs.values()) / 60, 1)
-            every.update(packs)
+            else:
+                suites[suite] = round(sum(packs.values()) / 60, 1)
+                every.update(packs)
     value = dict(command=args.command, suites=suites, process_minutes=round(sum(every.values()) / 60, 1),
                  summed_over_reports=round(sum(suites.values()), 1), target_process_minutes=TARGET_PROCESS_MINUTES,
                  unfinished_suites=running)

@@ -110,9 +110,9 @@ def main(args: Args) -> dict:
         everything.update(by_task)
         missing = [name for name, scores in by_task.items() if not scores]
         values[f"{family}:tasks"] = f"{len(by_task) - len(missing)} of its {len(by_task)} tasks run"
-        running = {task.name: unfinished(suite) for suite, task in family_tasks(family)}
-        lines += [f"## {family}", "", "Tasks: " + ", ".join(n + (f" (its grid unfinished, {running[n]})" if running[n] else " (not yet run)"
-                                                               if n in missing else "") for n in by_task) + ".", ""]
+        notes = {task.name: f" (its grid unfinished, {unfinished(suite)})" if unfinished(suite) else " (not yet run)"
+                 for suite, task in family_tasks(family) if task.name in missing}
+        lines += [f"## {family}", "", "Tasks: " + ", ".join(n + notes.get(n, "") for n in by_task) + ".", ""]
         rows = aggregate_rows(by_task, args.bootstrap_resamples, values, family)
         values[f"{family}:line"] = summary_line(rows)
         lines += table(HEADER, rows) + [""] if rows else ["No runs yet.", ""]

@@ -195,6 +195,12 @@ def recorded_values(out_dir: str) -> dict:
         return json.load(f)
 
 
+def archived(out_dir: str) -> set:
+    """The runs the archive in out_dir holds (none if it has none)."""
+    archive = os.path.join(out_dir, store.ARCHIVE)
+    return store.archive_names(archive) if os.path.exists(archive) else set()
+
+
 def unfinished(out_dir: str) -> str | None:
     """'N of M runs' where the report in out_dir is of a grid still running (written before all its runs had finished), else None."""
     values = recorded_values(out_dir)
@@ -215,10 +221,7 @@ def may_replace(args, runs_missing: int | None = None, finished: list | None = N
         differ = ", ".join(f"{k} {recorded.get(k)!r}" for k, v in grid_of(args).items() if recorded.get(k) != v) if recorded else "no grid"
         raise UserError(f"{args.out_dir} holds the report of another grid ({differ}): not replaced (give --overwrite, or another "
                         "--out-dir; nothing was written)")
-    archive = os.path.join(args.out_dir, store.ARCHIVE)
-    held_runs = store.archive_names(archive) if os.path.exists(archive) else set()
-    if runs_missing and finished is not None and held_runs <= set(finished) \
-            and recorded_values(args.out_dir).get("runs_finished", 0) < recorded_values(args.out_dir).get("runs_planned", 0):
+    if runs_missing and finished is not None and unfinished(args.out_dir) and archived(args.out_dir) <= set(finished):
         return True  # an unfinished grid's report, replaced by one that reads every run it read and more
     if runs_missing:
         raise UserError(f"{runs_missing} of this grid's runs are missing: the report in {args.out_dir} is not replaced by a report of "
@@ -252,7 +255,7 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
         lines += ["", "## Discussion", ""] + discussion
     write_file(os.path.join(args.out_dir, "report.md"), "\n".join(lines) + "\n", replace)
     write_runs_csv(rows, os.path.join(args.out_dir, "runs.csv"), replace)
-    held = store.archive_names(archive) if os.path.exists(archive) else set()
+    held = archived(args.out_dir)
     if finished and held <= set(finished):  # every finished run's data, from wherever it was read; never an archive of fewer
         store.write_archive(archive, folder, finished, replace)
     elif held - set(finished):

@@ -51,8 +51,9 @@ def shrunk(command: str, scratch: str):
         return None, "needs the track extra (wandb)"
     if script == "tune.py" and importlib.util.find_spec("optuna") is None:
         return None, "needs the tune extra (optuna, ray[tune])"
-    if without_size_and_output(argv) != argv and without_size_and_output(argv) in [shlex.split(c)[1:] for c in readme_commands()]:
-        return None, f"`python {shlex.join(without_size_and_output(argv))}`, which README shows too, runs it small (CI's time)"
+    bare = without_size_and_output(argv)
+    if bare != argv and bare in [shlex.split(c)[1:] for c in readme_commands()]:
+        return None, f"`python {shlex.join(bare)}`, which README shows too, runs it small (CI's time)"
     covered = {**dict.fromkeys(TINY_SUITES, "tests/test_reproduce.py"), **dict.fromkeys(("minigrid", "mujoco"), "tests/test_breadth.py")}
     if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in covered:
         return None, f"{covered[argv[2]]} runs the {argv[2]} suite tiny and checks its report (CI's time)"
