@@ -49,8 +49,8 @@ from common.seeds import (SeedPack, SeedRun, check_finite_seeds, evaluate_runs, 
                           run_seeds)
 from common.sb3_import import import_dqn
 from common.outputs import write_json
-from common.teacher import QNetwork, check_overwrite, find_teacher, load_teacher, save_teacher, teacher_json
-from ppo_jsrl import JSRL_EVAL_SEED_OFFSET, JumpStartCurriculum, evaluate_combined
+from common.jump_start import JumpStartCurriculum
+from common.teacher import QNetwork, check_overwrite, find_teacher, load_teacher, mean_test_length, save_teacher, teacher_json
 
 # The random strategy's draws of h: a stream of their own (seeded [seed, this]), apart from training's.
 GUIDE_STEPS_SEED = 5_000_000
@@ -146,7 +146,7 @@ class Args:
     jsrl_eval_interval: int = 4096
     """training env steps between two evaluations of the combined policy (their episodes are env steps spent, out of the budget)"""
     jsrl_eval_episodes: int = 10
-    """episodes of each evaluation of the combined policy (env seeds 4,000,000 + ..., held out from training's)"""
+    """episodes of each evaluation of the combined policy, on start states of the seed's own (common/jump_start.py)"""
 
 
 # rl-zoo's tuned DQN hyperparameters (rl-baselines3-zoo, hyperparams/dqn.yml), as the defaults of these flags
@@ -332,11 +332,7 @@ def main(args: Args):
     obs_dim, n_actions = seed_envs[0].obs_dim, int(seed_envs[0].single_action_space.n)
     args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
     teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG
-    guide_steps = args.guide_steps
-    if guide_steps is None:  # the teacher's mean episode length in its test, as ppo_jsrl.py's
-        if "cost" not in teacher_meta:
-            raise UserError(f"{args.teacher} does not record its test episodes' length: give --guide-steps")
-        guide_steps = round(teacher_meta["cost"]["test_env_steps"] / teacher_meta["evaluation"]["episodes"])
+    guide_steps = mean_test_length(teacher_meta, args.teacher) if args.guide_steps is None else args.guide_steps  # as ppo_jsrl.py's
     guide = NumpyMLP(teacher.net)
 
     if args.track:
@@ -356,8 +352,9 @@ def main(args: Args):
     for run in runs:
         run.acting = run.policy = NumpyMLP(run.q_network.net)  # the student alone, as run.evaluator evaluates it: never the guide
         run.curriculum = JumpStartCurriculum(guide_steps if args.jsrl_strategy == "curriculum" else 0, args.curriculum_stages,
-                                             args.jsrl_window, args.jsrl_tolerance)  # at 0 (random, --guide-steps 0): no evaluations
-        run.curriculum_envs, run.curriculum_env_steps = SameStepEnvs(args.env_id, args.jsrl_eval_episodes).envs, 0  # plain gym envs
+                                             args.jsrl_window, args.jsrl_tolerance, args.env_id, args.jsrl_eval_episodes,
+                                             args.jsrl_eval_interval, run.seed)  # at 0 (random, --guide-steps 0): no evaluations
+        run.curriculum_env_steps = 0
         run.h_rng = np.random.default_rng([run.seed, GUIDE_STEPS_SEED])  # the random strategy's h: training draws none of it
     about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=n_actions, hidden_sizes=list(args.hidden_sizes), seed=seeds[0],
                  gamma=args.gamma, **made_by)  # each seed's: dict(about, seed=run.seed)
@@ -413,12 +410,8 @@ def main(args: Args):
                 target_pack.flat.copy_(pack.flat)
 
             for run in runs:
-                if run.curriculum.guide_steps and global_step >= (len(run.curriculum.means) + 1) * args.jsrl_eval_interval:
-                    k = len(run.curriculum.means)  # its curriculum's evaluations so far; their env seeds as ppo_jsrl.py's
-                    first = 2**32 * (run.seed + 1) + JSRL_EVAL_SEED_OFFSET + k * args.jsrl_eval_episodes
-                    combined, steps = evaluate_combined(run.curriculum_envs, first, guide, run.acting, run.envs.normalize,
-                                                        run.curriculum.guide_steps)
-                    run.curriculum.update(combined)
+                if evaluated := run.curriculum.evaluate_if_due(global_step, guide, run.acting, run.envs.normalize):
+                    combined, steps = evaluated
                     run.curriculum_env_steps += steps
                     run.log_scalars(global_step, {"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": run.curriculum_env_steps,
                                                   "jsrl/guide_steps": run.curriculum.guide_steps})

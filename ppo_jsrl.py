@@ -5,7 +5,7 @@ too (one env, separate 64-64 tanh actor and critic, vf_coef 0.5, max_grad_norm 0
 annealing, no value clipping); each is a flag.
 
 The guide (the same frozen DQN PRM reads) acts the first h steps of every episode, the student the rest: h steps down from
---guide-steps to 0 by JSRL's curriculum (JumpStartCurriculum, on evaluations of the combined policy paid out of the budget:
+--guide-steps to 0 by JSRL's curriculum (common/jump_start.py, on evaluations of the combined policy paid out of the budget:
 common.seeds.Budget), or is drawn in 0..--guide-steps as each episode begins (--jsrl-strategy random, no evaluations). Guided
 steps enter no loss (the guide acts only at an episode's start, so the student's steps stay on-policy); episodes the guide
 began are logged apart (charts/guided_return): the student alone (eval.csv) is the score. --guide-steps 0 is ppo_baseline.py.
@@ -22,7 +22,6 @@ import time
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
@@ -30,13 +29,13 @@ import torch.nn as nn
 from common.checkpoint import provenance
 from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
-from common.evaluate import run_episodes, save_agent
+from common.evaluate import save_agent
+from common.jump_start import JumpStartCurriculum
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.seeds import (Budget, PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, pack_policy, progress_line,
                           result_line, run_seeds, start_runs)
 from common.teacher import find_teacher, load_teacher, mean_test_length
 
-JSRL_EVAL_SEED_OFFSET = 4_000_000  # the combined policy's evaluations' env seeds (see --jsrl-eval-episodes)
 JSRL_RANDOM_STREAM = 5_000_000  # --jsrl-strategy random draws h from np.random.default_rng([seed, this]), a stream of the seed's own
 
 
@@ -140,8 +139,7 @@ class Args:
     jsrl_eval_interval: int = 4096
     """rollout env steps between two evaluations of the combined policy (paid out of the budget: neither the paper nor SB3 jsrl do)"""
     jsrl_eval_episodes: int = 10
-    """episodes of each evaluation of the combined policy, the k-th's env seeds 2**32 * (seed + 1) + 4,000,000 + k * episodes + i:
-    the run seed's own, above any run seed (< 2**32), training's env seeds (seed + i) and the student alone's (3,000,000 + ...)"""
+    """episodes of each evaluation of the combined policy, on start states of the seed's own (common/jump_start.py)"""
 
 
 class Batch(NamedTuple):
@@ -279,38 +277,6 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
     return np.nan if var_returns == 0 else float(1 - np.var(returns - values) / var_returns)
 
 
-class JumpStartCurriculum:
-    """The guide's horizon h through the stages first, ..., 0 (equal steps), by JSRL's rule: after each evaluation of the
-    combined policy, h steps down once the mean of the last `window` evaluations is at least best - tolerance * |best|.
-    best is the highest such moving mean so far, kept across stages; the first full window only sets it."""
-
-    def __init__(self, first: int, stages: int, window: int, tolerance: float):
-        self.levels = [round(first * (1 - k / stages)) for k in range(stages + 1)]
-        self.window, self.tolerance = window, tolerance
-        self.stage, self.guide_steps, self.means, self.best = 0, self.levels[0], [], -np.inf
-
-    def update(self, evaluation_mean: float):
-        """After an evaluation of the combined policy, with its mean raw return: step h down if the rule says so."""
-        self.means.append(evaluation_mean)
-        if self.guide_steps == 0 or len(self.means) < self.window:
-            return
-        moving = float(np.mean(self.means[-self.window:]))
-        if self.best > -np.inf and moving >= self.best - self.tolerance * abs(self.best):
-            self.stage += 1
-            self.guide_steps = self.levels[self.stage]
-        self.best = max(self.best, moving)
-
-
-def evaluate_combined(envs: list, first_seed: int, guide: NumpyMLP, policy: NumpyMLP, normalize, guide_steps: int):
-    """(mean raw return, env steps) of an evaluation of the combined policy, an episode in each env, env i reset with env seed
-    first_seed + i: the guide's greedy action for the first guide_steps steps (on the raw observation), then the student's."""
-    def act(obs, lengths, _):
-        return np.where(lengths < guide_steps, guide(obs).argmax(-1), policy(normalize(obs)).argmax(-1))
-
-    returns, lengths = run_episodes(envs, [first_seed + i for i in range(len(envs))], act)
-    return float(returns.mean()), int(lengths.sum())
-
-
 def check_args(args: Args):
     check_flags(args, positive=("total_timesteps", "reward_scale", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate",
                                 "adam_eps", "clip_coef", "max_grad_norm", "target_kl", "hidden_size", "eval_episodes"),
@@ -349,8 +315,9 @@ def main(args: Args):
     for run in runs:
         run.policy = NumpyMLP(run.agent.actor)  # evaluates the student; views the actor's weights (made after the pack moved them)
         run.normalize_reward = RewardNormalizer(args.num_envs, args.gamma) if args.norm_reward else None
-        run.curriculum = JumpStartCurriculum(guide_steps, args.curriculum_stages, args.jsrl_window, args.jsrl_tolerance)
-        run.curriculum_envs = [gym.make(args.env_id) for _ in range(args.jsrl_eval_episodes)]
+        first = 0 if args.jsrl_strategy == "random" else guide_steps  # at 0: no evaluations
+        run.curriculum = JumpStartCurriculum(first, args.curriculum_stages, args.jsrl_window, args.jsrl_tolerance, args.env_id,
+                                             args.jsrl_eval_episodes, args.jsrl_eval_interval, run.seed)
 
     batch_size = args.num_envs * args.num_steps
     num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
@@ -442,12 +409,8 @@ def main(args: Args):
             # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
             check_finite_seeds("weight", optimizer.flat, runs, global_step, "is the learning rate too large?")
             for s, run in budget.running():  # the seeds with budget left
-                k = len(run.curriculum.means)  # the curriculum's evaluations so far
-                if redraw is None and run.curriculum.guide_steps and global_step >= (k + 1) * args.jsrl_eval_interval:
-                    first = 2**32 * (run.seed + 1) + JSRL_EVAL_SEED_OFFSET + k * args.jsrl_eval_episodes  # see --jsrl-eval-episodes
-                    combined, steps = evaluate_combined(run.curriculum_envs, first, guide, run.policy, run.envs.normalize,
-                                                        run.curriculum.guide_steps)
-                    run.curriculum.update(combined)
+                if evaluated := run.curriculum.evaluate_if_due(global_step, guide, run.policy, run.envs.normalize):
+                    combined, steps = evaluated
                     run.stats.update({"jsrl/combined_return": combined, "jsrl/curriculum_env_steps": budget.charge(run, steps)})
                 run.stats["jsrl/env_steps_spent"] = budget.spend(s, global_step)  # rollouts and evaluations: it may stop here
                 if record.seed(s) is None:  # every step was the guide's: no update

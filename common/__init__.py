@@ -1,6 +1,7 @@
 """Plumbing shared by the StepScorer scripts: env factory, networks, checkpoints, evaluation, metrics, seeds in one process.
 
-The algorithms themselves live in the top-level scripts (ppo_baseline.py, ppo_prm.py, train_teacher.py, ...). A script imports
+The algorithms themselves live in the top-level scripts (ppo_baseline.py, ppo_prm.py, train_teacher.py, ...), but for JSRL's
+curriculum, which its two learners share (jump_start.py). A script imports
 this package first, so that a Ctrl-C during its slow imports (torch takes seconds) ends in one line, not a traceback;
 run_command then takes over stopping (common/cli.py).
 """

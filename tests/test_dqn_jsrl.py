@@ -9,6 +9,7 @@ import torch
 
 import dqn_jsrl
 import train_teacher
+from common import jump_start
 from common.evaluate import read_evaluations
 from common.metrics import read_episodes, read_updates
 from common.teacher import QNetwork, load_teacher, save_teacher
@@ -120,7 +121,7 @@ def test_the_guide_acts_exactly_the_first_h_steps_and_its_transitions_are_in_the
 
 
 def test_the_random_strategy_draws_h_per_episode_in_0_to_h0_and_evaluates_no_curriculum(tmp_path, monkeypatch):
-    monkeypatch.setattr(dqn_jsrl, "evaluate_combined", lambda *a: pytest.fail("the random strategy ran a curriculum evaluation"))
+    monkeypatch.setattr(jump_start, "evaluate_combined", lambda *a: pytest.fail("the random strategy ran a curriculum evaluation"))
     guide = counter_guide(tmp_path / "guide.pt")
     run_dir, obs, actions, _ = counter_run(tmp_path, monkeypatch, "random", teacher=guide, guide_steps=4, jsrl_strategy="random",
                                            jsrl_eval_interval=10)

@@ -11,6 +11,7 @@ import ppo_baseline
 import ppo_continuous
 import ppo_jsrl
 import ppo_prm_continuous
+from common import jump_start
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
 from common.evaluate import EVAL_FILE, PERIODIC_EVAL_SEED_OFFSET, read_evaluations
 from common.metrics import read_episodes, read_updates
@@ -124,7 +125,7 @@ def test_jsrls_combined_policy_is_the_guide_for_h_steps_then_the_student():
             return super().step(action)
 
     envs = [Recording(gym.make("Counter-v0"))]
-    mean, steps = ppo_jsrl.evaluate_combined(envs, 0, Guide(), Student(), lambda obs: obs, 2)
+    mean, steps = jump_start.evaluate_combined(envs, 0, Guide(), Student(), lambda obs: obs, 2)
     assert taken == [1, 1, 0, 0, 0] and steps == 5 and mean == 5.0  # the first episode is truncated at t = 5
 
 
@@ -169,7 +170,7 @@ def test_each_jsrl_seed_evaluates_its_curriculum_on_start_states_of_its_own(tmp_
 
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
-    monkeypatch.setattr(ppo_jsrl, "run_episodes", recording)
+    monkeypatch.setattr(jump_start, "run_episodes", recording)
     ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "jsrl{seed}", seeds=(3, 4), teacher=str(teacher), guide_steps=20,
                             jsrl_eval_interval=512, jsrl_eval_episodes=2, eval_interval=0))
     seed3, seed4 = evaluations[:2]
@@ -188,7 +189,7 @@ def test_a_jsrl_seed_whose_budget_is_spent_sits_out_while_its_pack_goes_on(tmp_p
 
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
-    monkeypatch.setattr(ppo_jsrl, "evaluate_combined", evaluate)
+    monkeypatch.setattr(jump_start, "evaluate_combined", evaluate)
     flags = dict(teacher=str(teacher), guide_steps=20, total_timesteps=4096, jsrl_eval_interval=512, eval_interval=0, save_model=True)
     pack = ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "pack{seed}", seeds=(3, 4), **flags))
     stops = [read_updates(run_dir)["jsrl/env_steps_spent"][0][-1] for run_dir in pack]

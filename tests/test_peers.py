@@ -13,6 +13,7 @@ import ppo_bc
 import ppo_hurl
 import ppo_jsrl
 import ppo_kickstart
+from common import jump_start
 from common.checkpoint import load_checkpoint
 from common.cli import UserError
 from common.env import SameStepEnvs
@@ -162,7 +163,7 @@ def test_jsrl_random_draws_h_in_0_to_h0_from_the_seeds_own_stream_and_never_eval
 
     teacher = tmp_path / "teacher.pt"
     tiny_teacher(teacher)
-    monkeypatch.setattr(ppo_jsrl, "evaluate_combined", never)
+    monkeypatch.setattr(jump_start, "evaluate_combined", never)
     run_dir = ppo_jsrl.main(short_run(ppo_jsrl.Args, tmp_path, "random", seed=3, teacher=str(teacher), guide_steps=20,
                                       jsrl_strategy="random", jsrl_eval_interval=512, eval_interval=0))[0]
     episodes = read_episodes(run_dir)
@@ -177,7 +178,7 @@ def test_jsrl_random_draws_h_in_0_to_h0_from_the_seeds_own_stream_and_never_eval
 
 
 def test_the_curriculum_steps_down_by_jsrls_rule_with_its_best_kept_across_stages():
-    curriculum = ppo_jsrl.JumpStartCurriculum(100, 4, window=2, tolerance=0.05)
+    curriculum = jump_start.JumpStartCurriculum(100, 4, window=2, tolerance=0.05)
     assert curriculum.levels == [100, 75, 50, 25, 0]
     curriculum.update(100.0)  # fewer evaluations than the window: nothing decided
     assert curriculum.guide_steps == 100 and curriculum.best == -np.inf
@@ -189,7 +190,7 @@ def test_the_curriculum_steps_down_by_jsrls_rule_with_its_best_kept_across_stage
     assert curriculum.guide_steps == 75 and curriculum.best == 150.0
     curriculum.update(160.0)  # mean 145 >= 142.5: down again
     assert curriculum.guide_steps == 50
-    curriculum = ppo_jsrl.JumpStartCurriculum(100, 2, window=1, tolerance=0.05)
+    curriculum = jump_start.JumpStartCurriculum(100, 2, window=1, tolerance=0.05)
     curriculum.update(-100.0)  # a negative best: the tolerance is of its size, |best|
     curriculum.update(-104.0)  # -104 >= -100 - 5
     assert curriculum.guide_steps == 50
