@@ -4,7 +4,7 @@ returns its lines; a comparison it prints is added to the report's family and fi
 
 import numpy as np
 
-from experiments.collect import LATE_EVALUATIONS
+from experiments.collect import LATE_EVALUATIONS, teacher_info
 from experiments.plots import plot_curves, plot_student_alone
 from experiments.stats import iqm_with_ci
 from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, shipped_teacher, task_threshold
@@ -48,10 +48,11 @@ def teachers(ctx) -> list:
     for task in tasks:
         for path in sorted({c.teacher_file for c in ctx.cells if c.task == task and c.teacher_file}):
             t = ctx.teachers[path]
+            d = task.digits
             rows.append([task.name, f"{task_threshold(task, ctx.args):g}", f"`{path}`",
-                         f"{t['mean']:.1f} ± {t['std']:.1f} ({t['episodes']} episodes)",
+                         f"{t['mean']:.{d}f} ± {t['std']:.{d}f} ({t['episodes']} episodes)",
                          fmt_rate(t["solved_rate"]), f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}", f"`{t['command']}`"])
-            ctx.values[f"teacher:{task.name}:{path}"] = f"{t['mean']:.1f} ± {t['std']:.1f}"
+            ctx.values[f"teacher:{task.name}:{path}"] = f"{t['mean']:.{d}f} ± {t['std']:.{d}f}"
     if not rows:
         return []
     return ["## The tasks and their teachers", "",
@@ -63,27 +64,30 @@ def teachers(ctx) -> list:
 def teacher_rows(ctx, cells: list, width: int) -> list:
     """A row for each teacher the cells use, unranked and compared with nothing: its own greedy test (its 100 held-out
     episodes, not the students' evaluation seeds), its solved rate and its env steps."""
-    rows = []
+    rows, d = [], cells[0].task.digits
     for path in sorted({c.teacher_file for c in cells if c.teacher_file}):
         t = ctx.teachers[path]
         row = ["–", f"the teacher, acting alone (`{path}`)",
-               f"{t['mean']:.1f} ± {t['std']:.1f} (± over its {t['episodes']} test episodes; solved {fmt_rate(t['solved_rate'])})"]
+               f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (± over its {t['episodes']} test episodes; solved {fmt_rate(t['solved_rate'])})"]
         rows.append(row + ["–"] * (width - len(row) - 1) + [f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"])
         if path == shipped_teacher(cells[0].task):  # what README's blocks quote beside the students
-            ctx.values[f"{cells[0].task.name}:teacher:test"] = f"{t['mean']:.1f} ± {t['std']:.1f}"
+            ctx.values[f"{cells[0].task.name}:teacher:test"] = f"{t['mean']:.{d}f} ± {t['std']:.{d}f}"
             ctx.values[f"{cells[0].task.name}:teacher:cost"] = f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"
     return rows
 
 
 def robustness(ctx, cell, finals: np.ndarray) -> str:
     """The worst seed's final return and how many seeds swing late: their last LATE_EVALUATIONS evaluations' deterministic
-    means spread over more than a quarter of the way from a random policy's return to the solved threshold."""
+    means spread over more than a quarter of the way from a random policy's return to the solved threshold (to the shipped
+    teacher's test return on a task whose threshold is any success: Task.swing_to_teacher)."""
     from experiments.baselines import load
 
-    bound = 0.25 * (task_threshold(cell.task, ctx.args) - load()[cell.task.env_id])
+    task = cell.task
+    top = teacher_info(shipped_teacher(task))["mean"] if task.swing_to_teacher else task_threshold(task, ctx.args)
+    bound = 0.25 * (top - load()[task.env_id])
     spreads = [r.get("eval_late_spread", np.nan) for r in ctx.cell_rows(cell)]
     swing = sum(spread > bound for spread in spreads if np.isfinite(spread))
-    return f"{np.min(finals):.1f}; {swing}/{sum(np.isfinite(spreads))} swing late"
+    return f"{np.min(finals):.{task.digits}f}; {swing}/{sum(np.isfinite(spreads))} swing late"
 
 
 def ranking(ctx) -> list:
@@ -97,26 +101,28 @@ def ranking(ctx) -> list:
              "the student's, the teacher's cost and JSRL's evaluations of its combined policy. The teacher's own row is its greedy test "
              "on its own held-out episodes, beside the students, never ranked. A seed swings late when the deterministic means of its "
              f"last {LATE_EVALUATIONS} evaluations span more than a quarter of the way from a random policy's return to the "
-             "solved threshold (a late collapse or swing that a mean of the last three can hide)."]
+             "solved threshold (a late collapse or swing that a mean of the last three can hide)"
+             + ("; here, whose threshold is any success, to the shipped teacher's test return."
+                if any(t.swing_to_teacher for t in SUITE_TASKS[ctx.args.suite]) else ".")]
     for task in SUITE_TASKS[ctx.args.suite]:
         cells = [c for c in ctx.base(task) if np.isfinite(ctx.finals(c)).all()]  # an SB3 run has no student-alone evaluation
         if not cells:
             continue
         ppo = next((c for c in cells if c.method == "ppo"), None)
         prm = next((c for c in cells if c.method == "prm"), None)
-        rows = []
+        rows, d = [], task.digits
         for rank, cell in enumerate(sorted(cells, key=lambda c: -np.nanmean(ctx.finals(c))), 1):
             rs, finals = ctx.cell_rows(cell), ctx.finals(cell)
             iqm, (lo, hi) = iqm_with_ci(finals, ctx.args.bootstrap_resamples)
-            rows.append([rank, cell.label, fmt_mean_std(finals), fmt_mean_std(ctx.finals(cell, "sampled")), alone_solve(rs),
-                         f"{iqm:.1f} [{lo:.1f}, {hi:.1f}]",
+            rows.append([rank, cell.label, fmt_mean_std(finals, d), fmt_mean_std(ctx.finals(cell, "sampled"), d), alone_solve(rs),
+                         f"{iqm:.{d}f} [{lo:.{d}f}, {hi:.{d}f}]",
                          "–" if ppo is None or cell == ppo else ctx.compare(cell, ppo),
                          "–" if prm is None or cell in (prm, ppo) else ctx.compare(cell, prm),
-                         per_seed(finals), robustness(ctx, cell, finals),
-                         fmt_mean_std([r["final_100_return"] for r in rs]) + (" †" if cell.spec.teacher_acts else ""),
+                         per_seed(finals, d), robustness(ctx, cell, finals),
+                         fmt_mean_std([r["final_100_return"] for r in rs], d) + (" †" if cell.spec.teacher_acts else ""),
                          f"{np.mean([r['env_steps_with_teacher'] for r in rs]):,.0f}"])
-            ctx.values[f"{task.name}:{cell.key}:final"] = fmt_mean_std(finals)
-            ctx.values[f"{task.name}:{cell.key}:sampled"] = fmt_mean_std(ctx.finals(cell, "sampled"))
+            ctx.values[f"{task.name}:{cell.key}:final"] = fmt_mean_std(finals, d)
+            ctx.values[f"{task.name}:{cell.key}:sampled"] = fmt_mean_std(ctx.finals(cell, "sampled"), d)
             ctx.values[f"{task.name}:{cell.key}:solve"] = alone_solve(rs)
             ctx.values[f"{task.name}:{cell.key}:robust"] = robustness(ctx, cell, finals)
             diagnose(ctx, cell, rs)

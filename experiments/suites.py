@@ -67,6 +67,8 @@ class Task:
     threshold: float | None = None  # the raw return counted as solved, for an env with no reward_threshold
     student_flags: tuple = ()  # every method's script on this task takes these (MuJoCo: CleanRL's continuous PPO settings)
     eval_interval: int | None = None  # env steps between the student's evaluations, if not EVAL_INTERVAL
+    digits: int = 1  # decimals a return is reported with
+    swing_to_teacher: bool = False  # a late swing is measured from random to the shipped teacher's test return, not to the threshold
 
     @property
     def name(self) -> str:
@@ -87,7 +89,8 @@ PENDULUM = Task("Pendulum-v1", why="continuous and fast: swing up and hold, ever
                 threshold=-200.0)  # no reward_threshold: -200 is ours, about where TD3 and SAC end
 # MiniGrid (pip install -e .[minigrid]), its sparse reward as it is (1 - 0.9 steps/max_steps at the goal, else 0): the agent's
 # 7x7 view and its direction as one flat vector (common/env.py); DQN teachers by train_teacher.py's presets
-MINIGRID = tuple(Task(f"MiniGridFlat-{name}", why=why) for name, why in (
+# (returns in [0, 1], so two decimals; solved at any success, 0.05, so a late swing is measured against the teacher's return)
+MINIGRID = tuple(Task(f"MiniGridFlat-{name}", why=why, digits=2, swing_to_teacher=True) for name, why in (
     ("DoorKey-5x5-v0", "sparse, small: pick up the key, open the door, reach the goal; paid only there"),
     ("KeyCorridorS3R1-v0", "sparse: find the key in a side room, unlock the door, pick up the ball behind it"),
     ("DoorKey-8x8-v0", "sparse and long: DoorKey in a room four times as large, 640 steps before truncation")))
