@@ -113,12 +113,12 @@ def check_args(args: Args):
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise UserError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
-    args.tuned = studies.load_tuned(args) if args.suite == "tuning" else {}
     check_flags(args, positive=("workers", "seeds_per_process", "total_timesteps", "window", "bootstrap_resamples", "matched_budget_steps"))
     if not args.seeds or len(set(args.seeds)) != len(args.seeds):
         raise UserError(f"--seeds must be distinct and not empty, not {args.seeds}")
     if len(set(args.confirmation_seeds)) != len(args.confirmation_seeds) or set(args.confirmation_seeds) & set(args.seeds):
         raise UserError(f"--confirmation-seeds must be distinct and apart from --seeds, not {args.confirmation_seeds}")
+    args.tuned = studies.load_tuned(args) if args.suite == "tuning" else {}  # the flags checked first: their errors need no study
     if args.teacher is not None and len(SUITE_TASKS[args.suite]) > 1:
         raise UserError(f"--teacher is for a suite of one task; the {args.suite} suite takes each task's teachers/{{env_id}}.pt")
     for module, why in (("stable_baselines3", "sb3-ppo" in args.methods), ("ray", args.ray is not None)):

@@ -19,8 +19,9 @@ from tests.helpers import TINY_SUITES, run_in_process, run_pids, run_script
 TINY = ["--methods", "ppo", "prm", "--seeds", "1", "2", "--total-timesteps", "2048", "--workers", "2", "--bootstrap-resamples", "200"]
 
 
-TUNED = {"prm": {"alpha": 2.5}, "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
-         "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}  # what the tuning suite reads from results/tuning/*.json
+TUNED = {  # what the tuning suite reads from results/tuning/*.json
+    "prm": {"alpha": 2.5}, "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
+    "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7, "guide-steps": 50, "jsrl-eval-episodes": 3}}
 
 
 def suite_args(suite="paper", **overrides):
