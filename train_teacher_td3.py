@@ -21,6 +21,10 @@ with bf16 units (AVX512-BF16, AMX); without them it is emulated and slower, and 
 --snapshot-steps saves the networks as they are at each listed step (not the best so far), tested like the final teacher,
 as {save_path stem}_step{N}.pt with its JSON, as train_teacher.py does: one run gives teachers of graded strength.
 
+--seeds trains several teachers in one process, each seed's run its own (env, RNG streams, initial weights, buffer, Adam
+state, validation, folder), as train_teacher.py's: their actors and critics are stacked (common/seeds.py's SeedPack), so one
+batched gradient step serves every seed. --save-path and --run-name then hold {seed}. One seed is exactly the solo run.
+
 --import-sb3 takes an SB3 TD3 (MlpPolicy) instead of training one (common/sb3_import.py: nothing is unpickled; SB3's
 actions are in the same [-1, 1] space), tests it the same way and records where it came from; its cost is unknown. An
 existing --save-path, or its JSON, is refused unless --overwrite is given.
@@ -43,15 +47,16 @@ import torch.nn.functional as F
 
 from common.checkpoint import provenance
 from common import cli
-from common.cli import UserError, check_finite, check_flags, raise_if_stopped, run_command
+from common.cli import UserError, check_flags, raise_if_stopped, run_command
 from common.env import SameStepEnvs
 from common.evaluate import EVAL_SEED_OFFSET, evaluate_policy, summarize_returns
-from common.metrics import EpisodeLog, new_run_dir, probe_wandb, run_writer, snapshot_line, teacher_progress_line, write_summary
-from common.networks import FlatAdam, NumpyMLP, flatten_parameters
+from common.metrics import EpisodeLog, probe_wandb, run_writer, snapshot_line, teacher_progress_line, write_summary
+from common.networks import FlatAdam, NumpyMLP
 from common.sb3_import import import_td3
+from common.seeds import SeedPack, check_finite_seeds, make_run_dirs, pack_policy, run_seeds
 from common.outputs import write_json
 from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher, teacher_json
-from train_teacher import snapshot_path
+from train_teacher import check_weights, snapshot_path, teacher_paths
 
 VALIDATION_SEED_OFFSET = 2_000_000  # as train_teacher.py: disjoint from training's and the test's
 
@@ -62,6 +67,8 @@ class Args:
     """the name of this experiment (part of the run name)"""
     seed: int = 1
     """seed of the run (python, numpy, torch and the env)"""
+    seeds: tuple[int, ...] | None = None
+    """train a teacher for each of these seeds, each an independent run of its own, all in this process (--seed is then ignored)"""
     threads: int = 1
     """torch threads of this process"""
     runs_dir: str = "runs"
@@ -233,82 +240,132 @@ def import_teacher(args: Args) -> str:
     return args.save_path
 
 
+class TeacherRun:
+    """One seed's teacher (of one or several in a process): its env, RNGs (numpy: exploration and replay sampling; torch: the
+    target smoothing noise), replay buffer, run folder and logs, its networks and the best of them so far, and the env steps
+    its validations and snapshots spent."""
+
+    def __init__(self, args: Args, seed: int, run_dir: str, save_path: str | None, envs: SameStepEnvs, teacher: CriticTeacher):
+        self.seed, self.run_dir, self.args = seed, run_dir, {**vars(args), "seed": seed}
+        self.writer = run_writer(args, self.args, run_dir)
+        self.episode_log = EpisodeLog(run_dir)
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator()
+        self.generator.set_state(torch.get_rng_state())  # the torch RNG as a solo run's is once its networks are made
+        self.envs, self.teacher, self.save_path = envs, teacher, save_path or os.path.join(run_dir, "teacher.pt")
+        self.buffer = ReplayBuffer(args.buffer_size, envs.obs_dim, envs.single_action_space.shape[0])
+        self.best = {"mean_return": -np.inf, "state_dict": own_copy(teacher), "global_step": 0}
+        self.validation_steps, self.snapshot_test_steps, self.snapshots = 0, 0, {}  # env steps, and {step: path}
+
+    def close(self):
+        for part in (self.writer, self.episode_log, self.envs):
+            part.close()
+
+
+def own_copy(teacher: CriticTeacher) -> dict:
+    return {k: v.clone() for k, v in teacher.state_dict().items()}  # its weights are views into the packs' tensors
+
+
+def sample_pack(runs: list, batch_size: int) -> tuple:
+    """A minibatch of each seed's own buffer by its own RNG, stacked on a leading seed axis (one seed: no axis, a solo run's)."""
+    batches = [run.buffer.sample(batch_size, run.rng) for run in runs]
+    return batches[0] if len(runs) == 1 else tuple(torch.stack(field) for field in zip(*batches))
+
+
+def smoothing_noise(runs: list, like: torch.Tensor, std: float, clip: float) -> torch.Tensor:
+    """Target policy smoothing noise, each seed's from its own torch RNG (one seed: no seed axis), clipped to +- clip."""
+    shape = like.shape[1:] if len(runs) > 1 else like.shape
+    noise = [torch.randn(shape, generator=run.generator) for run in runs]
+    return ((noise[0] if len(runs) == 1 else torch.stack(noise)) * std).clamp(-clip, clip)
+
+
+def seed_means(values: torch.Tensor, seeds: int) -> torch.Tensor:
+    """Each seed's mean of a pack's values (a leading seed axis; one seed: the mean), for its logs and checks."""
+    return values.detach().float().reshape(seeds, -1).mean(-1)
+
+
 def main(args: Args):
     torch.set_num_threads(args.threads)
+    seeds = run_seeds(args)
+    if len(seeds) > 1 and (args.evaluate or args.import_sb3):
+        raise UserError("--seeds trains teachers; --evaluate and --import-sb3 take one file")
     if args.evaluate:
         return evaluate_file(args.evaluate, args.test_episodes)
     if args.import_sb3:
         return import_teacher(args)
+    save_paths = teacher_paths(args, seeds)
     if args.save_path:  # the default, a new run folder, holds nothing yet
-        check_overwrite([args.save_path, *(snapshot_path(args.save_path, step) for step in args.snapshot_steps)], args.overwrite)
+        check_overwrite([p for path in save_paths for p in (path, *(snapshot_path(path, step) for step in args.snapshot_steps))],
+                        args.overwrite)
     if args.precision == "bf16" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
         cli.warn("this CPU has no bf16 matmul units (AVX512-BF16 or AMX): --precision bf16 is emulated, several times slower than fp32")
     made_by = provenance()
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
+    random.seed(seeds[0])
+    np.random.seed(seeds[0])
     torch.set_flush_denormal(True)  # as train_teacher.py: subnormal Adam moments of dead ReLU units are ~5x slower
-    envs = SameStepEnvs(args.env_id, 1, continuous=True)
-    obs_dim, act_dim = envs.obs_dim, envs.single_action_space.shape[0]
-    to_env = scaler(envs.single_action_space.low, envs.single_action_space.high)
+    seed_envs = [SameStepEnvs(args.env_id, 1, continuous=True) for _ in seeds]
+    obs_dim, act_dim = seed_envs[0].obs_dim, seed_envs[0].single_action_space.shape[0]
+    to_env = scaler(seed_envs[0].single_action_space.low, seed_envs[0].single_action_space.high)
 
     if args.track:
         probe_wandb()  # before the run folder is made: a refused --track leaves nothing behind
-    run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
-    save_path = args.save_path or os.path.join(run_dir, "teacher.pt")
-    writer = run_writer(args, vars(args), run_dir)
-    episode_log = EpisodeLog(run_dir)
-
-    teacher = CriticTeacher(obs_dim, act_dim, args.hidden_sizes)
-    actor, critic = teacher.actor, teacher.critic
-    actor_optimizer = FlatAdam(actor, lr=args.learning_rate)
-    critic_optimizer = FlatAdam(critic, lr=args.learning_rate)  # one Adam over both critics, as SB3's TD3
+    runs = []
+    for seed, run_dir, save_path, envs in zip(seeds, make_run_dirs(args, seeds), save_paths, seed_envs):
+        torch.manual_seed(seed)  # its initial weights, as a run of its own
+        runs.append(TeacherRun(args, seed, run_dir, save_path, envs, CriticTeacher(obs_dim, act_dim, args.hidden_sizes)))
+    # every seed's actors, critics and targets as one network each, a leading seed axis (one seed: the network itself)
+    actor_pack, critic_pack = SeedPack([run.teacher.actor for run in runs]), SeedPack([run.teacher.critic for run in runs])
+    actor_target_pack = SeedPack([copy.deepcopy(run.teacher.actor).requires_grad_(False) for run in runs])
+    critic_target_pack = SeedPack([copy.deepcopy(run.teacher.critic).requires_grad_(False) for run in runs])
+    actor, critic, actor_target, critic_target = (pack.stacked for pack in (actor_pack, critic_pack, actor_target_pack, critic_target_pack))
+    actor_optimizer = FlatAdam(actor_pack, lr=args.learning_rate)
+    critic_optimizer = FlatAdam(critic_pack, lr=args.learning_rate)  # one Adam over both critics, as SB3's TD3
     # the networks' forward passes in bf16 or fp32; gradients flow back to the fp32 weights either way
     networks_precision = functools.partial(torch.autocast, "cpu", dtype=torch.bfloat16, enabled=args.precision == "bf16")
-    actor_target, critic_target = copy.deepcopy(actor).requires_grad_(False), copy.deepcopy(critic).requires_grad_(False)
-    # the targets as flat tensors too: a soft update of a whole network is then one lerp_
-    actor_target_flat, critic_target_flat = flatten_parameters(actor_target, False), flatten_parameters(critic_target, False)
-    acting = NumpyMLP(actor.net)  # numpy view of the online actor's weights, for acting per step
-    buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim)
-    rng = np.random.default_rng(args.seed)
-    best = {"mean_return": -np.inf, "state_dict": copy.deepcopy(teacher.state_dict()), "global_step": 0}
-    validation_steps = 0
-    snapshot_test_steps, snapshots = 0, {}  # env steps of the snapshots' tests, and {step: path}
-    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=list(args.hidden_sizes), seed=args.seed,
-                 gamma=args.gamma, teacher_kind="td3", action_low=envs.single_action_space.low.tolist(),
-                 action_high=envs.single_action_space.high.tolist(), **made_by)
+    acting = pack_policy(actor.net, len(runs))  # every seed's action in one numpy forward a step
+    for run in runs:
+        run.acting = NumpyMLP(run.teacher.actor.net)  # numpy view of its own (packed) actor, for validation
+    about = dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=list(args.hidden_sizes), seed=seeds[0],
+                 gamma=args.gamma, teacher_kind="td3", action_low=seed_envs[0].single_action_space.low.tolist(),
+                 action_high=seed_envs[0].single_action_space.high.tolist(), **made_by)  # each seed's: dict(about, seed=run.seed)
+    if len(runs) > 1:
+        about["seeds_in_process"] = len(runs)
 
-    obs = envs.reset(seed=args.seed)
+    obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
     start_time, last_print, critic_updates = time.time(), 0.0, 0
-    critic_loss = actor_loss = torch.tensor(0.0)
+    q1 = q2 = target = actor_q = torch.zeros(len(runs), 1)  # what step 1000 logs, if no update has come yet
     try:
         for global_step in range(1, args.total_timesteps + 1):
             raise_if_stopped()
             if global_step <= args.learning_starts:
-                action = rng.uniform(-1.0, 1.0, act_dim).astype(np.float32)
+                actions = np.stack([run.rng.uniform(-1.0, 1.0, act_dim).astype(np.float32) for run in runs])
             else:
-                action = np.clip(acting(obs)[0] + rng.normal(0.0, args.exploration_noise, act_dim), -1.0, 1.0).astype(np.float32)
-            next_obs, rewards, terminated, truncated, ended_obs, ended = envs.step(to_env(action)[None])
-            # bootstrap past a truncation: store the true final observation and "not terminated"
-            buffer.add(obs[0], (next_obs if ended_obs is None else ended_obs)[0], action, rewards[0], terminated[0])
-            for _, raw_return, length in ended:
-                episode_log.add(global_step, raw_return, length)
-                writer.add_scalar("charts/episodic_return", raw_return, global_step)
-                writer.add_scalar("charts/episodic_length", length, global_step)
-            obs = next_obs
+                mean = acting(obs)
+                actions = np.stack([np.clip(mean[s] + run.rng.normal(0.0, args.exploration_noise, act_dim), -1.0, 1.0).astype(np.float32)
+                                    for s, run in enumerate(runs)])
+            for s, run in enumerate(runs):
+                next_obs, rewards, terminated, truncated, ended_obs, ended = run.envs.step(to_env(actions[s])[None])
+                # bootstrap past a truncation: store the true final observation and "not terminated"
+                run.buffer.add(obs[s], (next_obs if ended_obs is None else ended_obs)[0], actions[s], rewards[0], terminated[0])
+                for _, raw_return, length in ended:
+                    run.episode_log.add(global_step, raw_return, length)
+                    run.writer.add_scalar("charts/episodic_return", raw_return, global_step)
+                    run.writer.add_scalar("charts/episodic_length", length, global_step)
+                obs[s] = next_obs[0]
 
             if global_step > args.learning_starts and global_step % args.train_frequency == 0:
                 for _ in range(args.gradient_steps):
-                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = buffer.sample(args.batch_size, rng)
+                    b_obs, b_actions, b_rewards, b_next_obs, b_terminated = sample_pack(runs, args.batch_size)
                     with torch.no_grad(), networks_precision():
                         # target policy smoothing: the target actor's action plus clipped noise, kept in the box
-                        noise = (torch.randn_like(b_actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+                        noise = smoothing_noise(runs, b_actions, args.policy_noise, args.noise_clip)
                         next_actions = (actor_target(b_next_obs) + noise).clamp(-1.0, 1.0)
                         next_q = torch.minimum(*critic_target(b_next_obs, next_actions))  # twin critics: the smaller target
                         target = b_rewards + args.gamma * (1.0 - b_terminated) * next_q.float()
                     with networks_precision():
                         q1, q2 = critic(b_obs, b_actions)
-                        critic_loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
+                        # the sum of each seed's own mean (a pack's mean over every seed's rows, times the seeds: they share no weight)
+                        critic_loss = (F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)) * len(runs)
                     critic_optimizer.zero_grad()
                     critic_loss.backward()
                     critic_optimizer.step()
@@ -316,63 +373,69 @@ def main(args: Args):
                     if critic_updates % args.policy_frequency == 0:  # delayed actor and target updates
                         critic.requires_grad_(False)  # the actor's loss needs no gradient for the critics' weights
                         with networks_precision():
-                            actor_loss = -critic.q1(torch.cat([b_obs, actor(b_obs)], -1)).float().mean()
+                            actor_q = critic.q1(torch.cat([b_obs, actor(b_obs)], -1)).float()
+                            actor_loss = -actor_q.mean() * len(runs)
                         actor_optimizer.zero_grad()
                         actor_loss.backward()
                         actor_optimizer.step()
                         critic.requires_grad_(True)
                         with torch.no_grad():
-                            actor_target_flat.lerp_(actor_optimizer.flat, args.tau)
-                            critic_target_flat.lerp_(critic_optimizer.flat, args.tau)
+                            actor_target_pack.flat.lerp_(actor_optimizer.flat, args.tau)
+                            critic_target_pack.flat.lerp_(critic_optimizer.flat, args.tau)
                 if global_step % 1000 == 0:
-                    check_finite("critic loss", critic_loss, global_step, "is the learning rate too large?")
-                    check_finite("actor loss", actor_loss, global_step, "is the learning rate too large?")
-                    writer.add_scalar("losses/critic_loss", critic_loss.item(), global_step)
-                    writer.add_scalar("losses/actor_loss", actor_loss.item(), global_step)
-                    writer.add_scalar("losses/q_values", q1.mean().item(), global_step)
-                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+                    critic_losses = (q1.float() - target).square() + (q2.float() - target).square()  # each row's, both critics'
+                    losses, actor_losses, q_means = (seed_means(x, len(runs)) for x in (critic_losses, -actor_q, q1))
+                    check_finite_seeds("critic loss", losses, runs, global_step, "is the learning rate too large?")
+                    check_finite_seeds("actor loss", actor_losses, runs, global_step, "is the learning rate too large?")
+                    sps = int(global_step / (time.time() - start_time))
+                    for run, *logged in zip(runs, losses.tolist(), actor_losses.tolist(), q_means.tolist()):
+                        for name, value in zip(("losses/critic_loss", "losses/actor_loss", "losses/q_values"), logged):
+                            run.writer.add_scalar(name, value, global_step)
+                        run.writer.add_scalar("charts/SPS", sps, global_step)
 
             if global_step % args.eval_interval == 0 or global_step == args.total_timesteps:
-                for name, flat in (("actor", actor_optimizer.flat), ("critic", critic_optimizer.flat)):
-                    check_finite(f"weight ({name})", flat, global_step)
-                returns, lengths = evaluate_policy(lambda o: to_env(acting(o.numpy())[0]), args.env_id, args.eval_episodes,
-                                                   VALIDATION_SEED_OFFSET)
-                validation_steps += int(lengths.sum())
-                writer.add_scalar("eval/mean_return", returns.mean(), global_step)
-                if returns.mean() > best["mean_return"]:
-                    best = {"mean_return": float(returns.mean()), "state_dict": copy.deepcopy(teacher.state_dict()),
-                            "global_step": global_step}
+                for run in runs:
+                    check_weights(run.teacher, global_step, run.seed, len(runs))
+                    returns, lengths = evaluate_policy(lambda o, a=run.acting: to_env(a(o.numpy())[0]), args.env_id, args.eval_episodes,
+                                                       VALIDATION_SEED_OFFSET)
+                    run.validation_steps += int(lengths.sum())
+                    run.writer.add_scalar("eval/mean_return", returns.mean(), global_step)
+                    if returns.mean() > run.best["mean_return"]:
+                        run.best = {"mean_return": float(returns.mean()), "state_dict": own_copy(run.teacher), "global_step": global_step}
             if global_step in args.snapshot_steps:  # the networks as they are now, after this step's validation
-                for name, flat in (("actor", actor_optimizer.flat), ("critic", critic_optimizer.flat)):
-                    check_finite(f"weight ({name})", flat, global_step)
-                snapshots[global_step] = snapshot_path(save_path, global_step)
-                meta = test_and_save(snapshots[global_step], teacher, args, about,
-                                     dict(train_env_steps=global_step, validation_env_steps=validation_steps,
-                                          snapshot_test_env_steps=snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
-                snapshot_test_steps += meta["cost"]["test_env_steps"]
-                writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
-                print(snapshot_line(global_step, snapshots[global_step], meta), flush=True)
+                for run in runs:
+                    check_weights(run.teacher, global_step, run.seed, len(runs))
+                    run.snapshots[global_step] = snapshot_path(run.save_path, global_step)
+                    meta = test_and_save(run.snapshots[global_step], run.teacher, args, dict(about, seed=run.seed),
+                                         dict(train_env_steps=global_step, validation_env_steps=run.validation_steps,
+                                              snapshot_test_env_steps=run.snapshot_test_steps), chosen_at_step=global_step, snapshot=True)
+                    run.snapshot_test_steps += meta["cost"]["test_env_steps"]
+                    run.writer.add_scalar("snapshot/test_return", meta["evaluation"]["mean_return"], global_step)
+                    print(snapshot_line(global_step, run.snapshots[global_step], meta), flush=True)
             if time.time() - last_print >= args.progress_interval or global_step == args.total_timesteps:
                 last_print = time.time()
-                print(teacher_progress_line(global_step, args.total_timesteps, start_time, episode_log, best), flush=True)
+                for run in runs:
+                    print(("" if len(runs) == 1 else f"seed {run.seed} | ")
+                          + teacher_progress_line(global_step, args.total_timesteps, start_time, run.episode_log, run.best), flush=True)
     finally:
         torch.set_flush_denormal(False)
-        writer.close()
-        episode_log.close()
-        envs.close()
+        for run in runs:
+            run.close()
 
     train_seconds = time.time() - start_time
-    teacher.load_state_dict(best["state_dict"])
-    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))
-    spent = dict(train_env_steps=args.total_timesteps, validation_env_steps=validation_steps, snapshot_test_env_steps=snapshot_test_steps)
-    meta = test_and_save(save_path, teacher, args, about, spent, chosen_at_step=best["global_step"],
-                         validation_mean_return=best["mean_return"])
-    evaluation, cost = meta["evaluation"], meta["cost"]
-    write_summary(run_dir, dict(args=vars(args), teacher=save_path, snapshots=snapshots, **meta))
-    print(f"teacher saved to {save_path}: test mean raw return {evaluation['mean_return']:.1f} "
-          f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} episodes; "
-          f"cost {cost['env_steps']:,} env steps in all")
-    return save_path
+    about.update(train_seconds=round(train_seconds, 1), sps=int(args.total_timesteps / train_seconds))  # each seed's steps a second
+    for run in runs:
+        run.teacher.load_state_dict(run.best["state_dict"])
+        spent = dict(train_env_steps=args.total_timesteps, validation_env_steps=run.validation_steps,
+                     snapshot_test_env_steps=run.snapshot_test_steps)
+        meta = test_and_save(run.save_path, run.teacher, args, dict(about, seed=run.seed), spent, chosen_at_step=run.best["global_step"],
+                             validation_mean_return=run.best["mean_return"])
+        evaluation, cost = meta["evaluation"], meta["cost"]
+        write_summary(run.run_dir, dict(args=run.args, teacher=run.save_path, snapshots=run.snapshots, **meta))
+        print(f"teacher saved to {run.save_path}: test mean raw return {evaluation['mean_return']:.1f} "
+              f"+- {evaluation['std_return']:.1f} (sample std), solved rate {evaluation['solved_rate']} over {args.test_episodes} "
+              f"episodes; cost {cost['env_steps']:,} env steps in all")
+    return runs[0].save_path if len(runs) == 1 else [run.save_path for run in runs]
 
 
 if __name__ == "__main__":

@@ -157,3 +157,81 @@ def test_an_existing_snapshot_is_kept_unless_overwrite_is_given(tmp_path, capsys
     assert code == 2 and err == f"error: {tmp_path / 'ladder' / 'teacher_step400.json'} exists: give --overwrite to replace it " \
                                 "(nothing was written)\n"
     assert (tmp_path / "ladder" / "teacher_step400.json").read_text() == "{}"
+
+
+def pack_of_td3_teachers(tmp_path, seeds):
+    """Small Pendulum TD3 teachers of these seeds trained in one process (--seeds); {seed: (teacher weights, episodes, its JSON)}."""
+    from common.metrics import read_episodes
+
+    folder = tmp_path / "_".join(map(str, seeds))
+    argv = tiny_run_argv(tmp_path, "unused", 1200, "--snapshot-steps", "1000")
+    argv[argv.index("--run-name") + 1], argv[argv.index("--save-path") + 1] = "r{seed}", str(folder / "t{seed}.pt")
+    argv[argv.index("--runs-dir") + 1] = str(folder)
+    train_teacher_td3.main(train_teacher_td3.parse_with_preset([*argv, "--learning-starts", "200", "--seeds", *map(str, seeds)]))
+    out = {}
+    for seed in seeds:
+        with open(folder / f"t{seed}.json") as f:
+            meta = json.load(f)
+        out[seed] = (torch.load(folder / f"t{seed}.pt", weights_only=True)["state_dict"], read_episodes(str(folder / f"r{seed}")), meta)
+    return out
+
+
+def test_td3_teachers_trained_in_one_process_are_each_a_run_of_its_own(tmp_path):
+    """Seed 3's TD3 teacher is bit for bit the same first beside seed 4 as second beside seed 5 (no data, weight or draw is
+    shared), its episodes of random actions are its solo run's and its weights close to them, and each seed has its own."""
+    import numpy as np
+
+    with_4, with_5, alone = (pack_of_td3_teachers(tmp_path, seeds) for seeds in ([3, 4], [5, 3], [3]))
+    weights, episodes, meta = with_4[3]
+    assert all(torch.equal(weights[k], with_5[3][0][k]) for k in weights)
+    assert all(np.array_equal(episodes[c], with_5[3][1][c]) for c in ("global_step", "return", "length"))
+    assert meta["cost"] == with_5[3][2]["cost"] == alone[3][2]["cost"]  # its test: the same weights, in another row of the pack's
+    assert meta["evaluation"]["mean_return"] == pytest.approx(with_5[3][2]["evaluation"]["mean_return"], rel=1e-6)  # memory
+    assert not any(torch.equal(weights[k], with_4[4][0][k]) for k in weights)  # and the two seeds' are not the same
+    early = int((alone[3][1]["global_step"] <= 200).sum())  # Pendulum's first episode is 200 random steps: no actor has acted
+    assert early == 1 and np.array_equal(episodes["return"][:early], alone[3][1]["return"][:early])
+    assert all(torch.allclose(weights[k], alone[3][0][k], atol=1e-4) for k in weights)  # a pack rounds its matmuls otherwise
+    assert meta["seed"] == 3 and with_4[4][2]["seed"] == 4 and meta["seeds_in_process"] == 2 and "seeds_in_process" not in alone[3][2]
+    assert (tmp_path / "3_4" / "t4_step1000.pt").exists() and (tmp_path / "3_4" / "r4" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "1", "2", "--save-path", "t.pt"], "--save-path must hold {seed} when several --seeds share it"),
+    (["--seeds", "1", "2", "--run-name", "r"], "--run-name must hold {seed} when several --seeds share it"),
+    (["--seeds", "1", "2", "--evaluate", "teachers/LunarLanderContinuous-v3.pt"], "--evaluate and --import-sb3 take one file")])
+def test_td3_teachers_of_several_seeds_refuse_what_they_cannot_share(tmp_path, argv, message, capsys):
+    import os
+
+    from tests.helpers import run_in_process
+
+    code, err = run_in_process(train_teacher_td3, ["--total-timesteps", "800", "--runs-dir", str(tmp_path), *argv], capsys)
+    assert code == 2 and message in err and not os.listdir(tmp_path), err
+
+
+BEFORE_TD3_PACKS = "b3712f6"  # the last commit before train_teacher_td3.py had --seeds
+
+
+@pytest.mark.slow
+def test_one_seed_is_bit_for_bit_the_td3_teacher_the_code_before_td3_packs_made(tmp_path, tmp_path_factory):
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from common.metrics import read_episodes
+    from tests.helpers import ROOT
+    from tests.test_seeds import old_tree
+
+    before = old_tree(tmp_path_factory, BEFORE_TD3_PACKS)
+    if before is None:
+        pytest.skip(f"needs git and commit {BEFORE_TD3_PACKS} (a clone with its history)")
+    out = {}
+    for name, cwd in (("before", before), ("now", ROOT)):
+        argv = tiny_run_argv(tmp_path, name, 1200, "--snapshot-steps", "1000", "--learning-starts", "200", "--seed", "3")
+        result = subprocess.run([sys.executable, "train_teacher_td3.py", *argv], cwd=cwd, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-800:]
+        out[name] = [torch.load(tmp_path / name / f, weights_only=True)["state_dict"] for f in ("teacher.pt", "teacher_step1000.pt")]
+    for now, then in zip(out["now"], out["before"]):
+        assert now.keys() == then.keys() and all(torch.equal(now[k], then[k]) for k in now)
+    now, then = read_episodes(str(tmp_path / "runs" / "now")), read_episodes(str(tmp_path / "runs" / "before"))
+    assert all(np.array_equal(now[c], then[c]) for c in then)
