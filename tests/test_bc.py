@@ -143,3 +143,42 @@ def test_bad_bc_flags_are_refused_in_one_line_before_anything_is_written(tmp_pat
         code, err = run_in_process(ppo_bc, [*argv, "--runs-dir", str(tmp_path / "runs")], capsys)
         assert code == 2 and err.strip().count("\n") == 0 and err.startswith(message), err
     assert not (tmp_path / "runs").exists()
+
+
+# ------------------------------------------------------------------ continuous actions: ppo_bc_continuous.py
+
+
+def test_continuous_bc_with_no_episodes_is_ppo_continuous_run_for_run_and_with_some_is_not(tmp_path):
+    import ppo_bc_continuous
+    import ppo_continuous
+    from tests.helpers import tiny_critic_teacher
+
+    tiny_critic_teacher(tmp_path / "teacher.pt")
+    base = ppo_continuous.main(short_run(ppo_continuous.Args, tmp_path, "base", seed=3, eval_interval=0, save_model=True))[0]
+    runs = {n: ppo_bc_continuous.main(short_run(ppo_bc_continuous.Args, tmp_path, f"bc{n}", seed=3, eval_interval=0, save_model=True,
+                                                teacher=str(tmp_path / "teacher.pt"), bc_episodes=n, bc_epochs=2))[0] for n in (0, 1)}
+    weights = {name: torch.load(f"{d}/agent.pt", weights_only=True)["state_dict"] for name, d in (("base", base), *runs.items())}
+    assert np.array_equal(read_episodes(base)["return"], read_episodes(runs[0])["return"])
+    assert all(torch.equal(weights["base"][k], weights[0][k]) for k in weights["base"])  # the update too, bit for bit
+    assert not all(torch.equal(weights["base"][k], weights[1][k]) for k in weights["base"])
+    assert summary(runs[1])["global_step"] == summary(runs[1])["bc_teacher_steps"] + 1024  # its steps out of the budget, then 2 rollouts
+
+
+def test_the_continuous_clone_fits_its_teachers_actions_in_the_envs_box(tmp_path):
+    import ppo_bc_continuous
+    from tests.helpers import tiny_critic_teacher
+
+    teacher = tiny_critic_teacher(tmp_path / "teacher.pt", env_id="Pendulum-v1", obs_dim=3, act_dim=1)  # its box: [-2, 2]
+    result = summary(ppo_bc_continuous.main(short_run(ppo_bc_continuous.Args, tmp_path, "bc", env_id="Pendulum-v1", seed=3,
+                                                      teacher=str(tmp_path / "teacher.pt"), bc_episodes=2, bc_epochs=200, bc_only=True,
+                                                      norm_obs=False, eval_interval=0, save_model=True))[0])
+    to_env = lambda action: -2.0 + (action + 1.0) * 2.0  # noqa: E731  [-1, 1] -> [-2, 2]
+    raw_obs, actions, _ = ppo_bc_continuous.teacher_episodes(SameStepEnvs("Pendulum-v1", continuous=True), 3,
+                                                             NumpyMLP(teacher.actor.net), to_env, 2)  # the same episodes again
+    assert actions.shape == (400, 1, 1) and np.abs(actions).max() <= 2.0 and actions.std() > 0.05  # the teacher's, in the box
+    clone, _ = load_agent_actor(str(tmp_path / "bc" / "agent.pt"))
+    with torch.no_grad():
+        error = np.abs(clone(torch.from_numpy(raw_obs.reshape(-1, 3))).numpy() - actions.reshape(-1, 1)).mean()
+    untrained = np.abs(actions - actions.mean()).mean()  # the best constant's error, roughly
+    assert error < 0.2 * untrained and abs(error - result["bc_abs_error"]) < 1e-5
+    assert result["global_step"] == result["bc_teacher_steps"] == 400 and result["episodes"] == 0

@@ -77,6 +77,8 @@ def test_a_short_continuous_run_logs_raw_returns_and_evaluates_the_student(tmp_p
     if hasattr(module.Args, "teacher"):
         tiny_critic_teacher(tmp_path / "teacher.pt")
         teacher = dict(teacher=str(tmp_path / "teacher.pt"))
+    if hasattr(module.Args, "bc_episodes"):  # none: the teacher's 20 would spend the budget (tests/test_bc.py tests the clone)
+        teacher.update(bc_episodes=0)
     run_dir = module.main(short_run(module.Args, tmp_path, "run", eval_interval=512, eval_episodes=2, save_model=True, **teacher))[0]
     episodes, evaluations = read_episodes(run_dir), read_evaluations(run_dir)
     assert len(episodes["return"]) > 0 and np.isfinite(episodes["return"]).all()
