@@ -49,11 +49,12 @@ COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+p
           "sb3-ppo": "tab:gray"}
 # the continuous-action fork of each script that has one; the methods the continuous suite runs (its --score choices)
 CONTINUOUS_SCRIPTS = {"ppo_baseline.py": "ppo_continuous.py", "ppo_prm.py": "ppo_prm_continuous.py",
-                      "ppo_hurl.py": "ppo_hurl_continuous.py", "ppo_bc.py": "ppo_bc_continuous.py"}
+                      "ppo_hurl.py": "ppo_hurl_continuous.py", "ppo_bc.py": "ppo_bc_continuous.py",
+                      "ppo_kickstart.py": "ppo_kickstart_continuous.py"}
 CONTINUOUS_METHODS = ("ppo", "prm", "pbrs")
-CONTINUOUS_RUNNABLE = CONTINUOUS_METHODS + ("hurl", "bc", "bc-only")  # every method a continuous script runs ("physics": the lander's)
+CONTINUOUS_RUNNABLE = CONTINUOUS_METHODS + ("hurl", "bc", "bc-only", "kickstart", "qdagger")  # all a continuous script runs (not "physics")
 CONTINUOUS_LABELS = {"prm": "PPO + PRM (regret, max from Q(s, mu(s)))", "pbrs": "PBRS, Phi(s) = Q(s, mu(s))",
-                     "hurl": "HuRL, h(s) = Q(s, mu(s))"}
+                     "hurl": "HuRL, h(s) = Q(s, mu(s))", "kickstart": "Kickstarting (distillation to N(mu(s), 0.1^2))"}
 
 
 @dataclass(frozen=True)

@@ -74,8 +74,8 @@ def test_every_mujoco_student_runs_at_cleanrls_continuous_settings_and_is_evalua
 
 
 def test_a_method_with_no_continuous_script_is_refused_on_mujoco(capsys):
-    code, err = run_in_process(reproduce, ["--suite", "mujoco", "--methods", "ppo", "kickstart"], capsys)
-    assert code == 2 and "kickstart has no continuous-action script" in err
+    code, err = run_in_process(reproduce, ["--suite", "mujoco", "--methods", "ppo", "jsrl", "--report-only"], capsys)
+    assert code == 2 and "jsrl has no continuous-action script" in err  # (--report-only: were it not refused, nothing would run)
 
 
 @pytest.mark.parametrize("suite, module", [("minigrid", "minigrid"), ("mujoco", "mujoco")])

@@ -107,8 +107,8 @@ def test_the_continuous_suite_sweeps_alpha_with_each_way_of_charging_the_regret(
 def test_unknown_method_and_continuous_methods_without_a_script_are_refused_in_one_line(capsys):
     result = run_script("reproduce.py", "--methods", "magic", "--report-only")
     assert result.returncode == 2 and result.stderr.strip() == "error: unknown method 'magic'; choose from " + ", ".join(suites.METHODS)
-    code, err = run_in_process(reproduce, ["--suite", "continuous", "--methods", "ppo", "kickstart", "--report-only"], capsys)
-    assert code == 2 and "kickstart has no continuous-action script" in err
+    code, err = run_in_process(reproduce, ["--suite", "continuous", "--methods", "ppo", "jsrl", "--report-only"], capsys)
+    assert code == 2 and "jsrl has no continuous-action script" in err
 
 
 def test_a_missing_optional_dependency_is_refused_before_any_run(tmp_path, monkeypatch, capsys):

@@ -1,0 +1,456 @@
+"""PPO + kickstarting for continuous actions: ppo_continuous.py plus a distillation loss to a TD3 teacher, as ppo_kickstart.py
+is ppo_baseline.py's (Schmitt et al. 2018, arXiv:1803.03835).
+
+On the student's own rollout states the loss gains kick_coef * H(pi_teacher(.|s), pi_student(.|s)), the cross-entropy from
+the teacher's policy to the student's Gaussian. The teacher (a TD3 critic teacher file) acts deterministically, so its policy
+here is a Gaussian around its action (in the env's box) with the std --teacher-std (in its [-1, 1] units, TD3's exploration
+noise; the std 0 of a point mass would drive the student's std to 0 with it). kick_coef decays as ppo_kickstart.py's
+(linear, or --kick-schedule qdagger); with --kick-coef 0 the run is ppo_continuous.py's exactly.
+
+    python ppo_kickstart_continuous.py --seed 42
+    tensorboard --logdir runs
+"""
+
+import common  # noqa: F401  first: a Ctrl-C during the slow imports below ends in one line (see common/__init__.py)
+import importlib.util
+import os
+import random
+import time
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from common.checkpoint import provenance
+from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run_command
+from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
+from common.evaluate import save_agent
+from common.networks import FlatAdam, NumpyMLP, mlp
+from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
+                          progress_line, result_line, run_seeds, start_runs)
+from common.teacher import find_teacher, load_critic_teacher, score_range
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 42
+    """seed of the run (python, numpy, torch and the env)"""
+    seeds: tuple[int, ...] | None = None
+    """train each of these seeds as an independent run of its own, all in this process (--seed is then ignored)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` and deterministic algorithms"""
+    threads: int = 1
+    """torch threads of this process; run more seeds with --seeds, or as parallel processes, instead"""
+    runs_dir: str = "runs"
+    """folder of run folders: TensorBoard events, episodes.csv, summary.json, the saved agent"""
+    run_name: str | None = None
+    """the run folder's name ({seed} stands for the seed: needed with several); default {env_id}__{exp_name}__{seed}__{unix time}"""
+    track: bool = False
+    """also log every TensorBoard scalar to Weights & Biases (pip install -e .[track]; WANDB_MODE=offline is honoured)"""
+    wandb_project_name: str = "stepscorer"
+    """the W&B project of --track"""
+    wandb_entity: str | None = None
+    """the W&B entity (user or team) of --track; default: yours"""
+    capture_video: bool = False
+    """record videos of the agent (needs `pip install -e .[video]`) to runs/{run_name}/videos"""
+    save_model: bool = False
+    """save the actor to runs/{run_name}/agent.pt (evaluate with `python -m common.evaluate`)"""
+    progress_interval: float = 5.0
+    """seconds between two progress lines on stdout (0 = one per rollout)"""
+    eval_interval: int = 10_240
+    """env steps between two evaluations of the student alone (eval.csv, eval/return; not training samples); 0 = none"""
+    eval_episodes: int = 10
+    """episodes per evaluation (env seeds 3,000,000 + i, disjoint from training's)"""
+
+    # Algorithm: the paper's PPO_CONFIG, and SB3's defaults for what it does not give
+    env_id: str = "LunarLanderContinuous-v3"
+    """the id of the Gymnasium environment (continuous actions, a vector in a box)"""
+    norm_obs: bool = True
+    """normalise observations by their running mean and std, clipped at 10 (CleanRL's NormalizeObservation, its default for
+    continuous control); the statistics travel with the saved agent, and evaluation never updates them"""
+    norm_reward: bool = True
+    """divide the learner's reward, after any shaping, by the running std of its discounted sum, clipped at 10 (CleanRL's
+    NormalizeReward); logged and reported returns stay raw"""
+    reward_scale: float = 1.0
+    """the env reward the learner sees, times this (before any shaping); logged and reported returns stay raw"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
+    total_timesteps: int = 200_000
+    """total environment steps; rollouts continue until at least this many are collected, as in SB3"""
+    learning_rate: float = 3e-4
+    """learning rate of the Adam optimizer"""
+    adam_eps: float = 1e-5
+    """epsilon of Adam (SB3's PPO uses 1e-5)"""
+    num_envs: int = 1
+    """number of parallel environments"""
+    num_steps: int = 2048
+    """steps per environment per rollout (SB3's n_steps)"""
+    anneal_lr: bool = False
+    """linearly anneal the learning rate to 0 (CleanRL's default; off in SB3)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """lambda of generalized advantage estimation"""
+    minibatch_size: int = 64
+    """transitions per minibatch (SB3's batch_size)"""
+    update_epochs: int = 10
+    """passes over the rollout per update"""
+    norm_adv: bool = True
+    """normalise advantages within each minibatch"""
+    clip_coef: float = 0.2
+    """surrogate clipping coefficient"""
+    clip_vloss: bool = False
+    """clip the value loss around the old values, with clip_coef (CleanRL's default; off in SB3)"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient (the value loss is the plain MSE, as in SB3)"""
+    max_grad_norm: float = 0.5
+    """maximum global norm of the gradient"""
+    target_kl: float | None = None
+    """stop the update's epochs early once the approximate KL exceeds this (None = never)"""
+    hidden_size: int = 64
+    """width of the two hidden layers of the actor and of the critic"""
+    log_std_init: float = 0.0
+    """the policy's log std at the start, the same for every action dimension (SB3's default: 0, std 1)"""
+
+    # Kickstarting
+    teacher: str | None = None
+    """critic teacher file (made by train_teacher_td3.py); its policy is N(its action, --teacher-std^2); default teachers/{env_id}.pt"""
+    kick_coef: float = 1.0
+    """initial weight of the distillation loss H(pi_teacher, pi_student); 0 = ppo_continuous.py exactly"""
+    kick_decay_fraction: float = 0.5
+    """fraction of training over which kick_coef decays linearly to 0 (then the loss is pure PPO); linear schedule only"""
+    kick_schedule: Literal["linear", "qdagger"] = "linear"
+    """linear: decay over --kick-decay-fraction; qdagger: kick_coef * max(1 - p, 0) at each update, p the seed's mean raw return
+    of its last 10 training episodes normalised from a random policy's (results/random_baselines.json) to the teacher's test
+    return (QDagger's rule; kick_coef until 10 episodes)"""
+    teacher_std: float = 0.1
+    """std of the teacher's Gaussian policy around its action, in its [-1, 1] action units (TD3's exploration noise, 0.1)"""
+
+
+class Batch(NamedTuple):
+    """A flattened rollout, or one minibatch of it: what the PPO loss reads, by name."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor  # as drawn, before clipping to the bounds
+    logprobs: torch.Tensor  # of the actions, under the policy that collected the rollout
+    advantages: torch.Tensor
+    returns: torch.Tensor  # the critic's targets
+    values: torch.Tensor  # the critic's values when the rollout was collected
+    teacher_actions: torch.Tensor  # the teacher's action at obs, in the env's box: the mean of the distillation target
+
+
+LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
+
+
+class Agent(nn.Module):
+    """Separate actor (the Gaussian's mean) and critic MLPs with orthogonal init (gains sqrt(2), 0.01 for the mean, 1 for
+    value), and a log std per action dimension that does not depend on the state."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_size: int = 64, log_std_init: float = 0.0):
+        super().__init__()
+        self.hidden_sizes = [hidden_size, hidden_size]
+        self.actor = mlp(obs_dim, self.hidden_sizes, act_dim, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), log_std_init))
+        self.critic = mlp(obs_dim, self.hidden_sizes, 1, out_gain=1.0)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def log_prob_and_entropy(self, obs: torch.Tensor, actions: torch.Tensor):
+        """log N(actions; mean(obs), exp(log_std)^2) summed over the action dimensions, and the Gaussian's entropy:
+        torch.distributions.Normal's formulas (a test holds them equal), written out as its objects cost more here."""
+        log_std = self.log_std.unsqueeze(-2)  # (1, act_dim), or (seeds, 1, act_dim) stacked: broadcast over the batch
+        mean = self.actor(obs)
+        z = (actions - mean) * torch.exp(-log_std)
+        log_prob = (-0.5 * z.square() - log_std - LOG_SQRT_2PI).sum(-1)
+        entropy = (0.5 + LOG_SQRT_2PI + log_std).sum(-1).expand(obs.shape[:-1])
+        return log_prob, entropy, mean
+
+
+def collect_rollout(envs, policy, std: np.ndarray, rng, next_obs: np.ndarray, num_steps: int):
+    """Step the envs num_steps times, sampling actions from the Gaussian of mean policy(obs) (the actor, in numpy) and std.
+
+    Returns (rollout, next_obs). rollout holds, per step and env, obs, actions, raw rewards, terminated,
+    truncated and final_obs (the true next observation where an episode ended, for bootstrapping), raw_obs and
+    raw_final_obs (the same as the env gave them, before any normalisation), and
+    episodes: (step, env index, raw return, length) of each episode that ended, in order.
+    """
+    num_envs, obs_dim = next_obs.shape
+    obs = np.zeros((num_steps, num_envs, obs_dim), np.float32)
+    final_obs = np.zeros_like(obs)
+    raw_obs, raw_final_obs = np.zeros_like(obs), np.zeros_like(obs)  # as the env gave them (a teacher reads these)
+    actions = np.zeros((num_steps, num_envs, envs.single_action_space.shape[0]), np.float32)
+    rewards = np.zeros((num_steps, num_envs), np.float32)
+    terminated = np.zeros((num_steps, num_envs), bool)
+    truncated = np.zeros((num_steps, num_envs), bool)
+    episodes = []
+    noise = rng.standard_normal(actions.shape).astype(np.float32) * std  # one draw per rollout
+    for step in range(num_steps):
+        obs[step], raw_obs[step] = next_obs, envs.raw_obs
+        actions[step] = policy(next_obs) + noise[step]  # unclipped: the env clips it to the bounds, the log-prob is of this
+        next_obs, rewards[step], terminated[step], truncated[step], ended_obs, ended = envs.step(actions[step])
+        if ended:  # next_obs is already the next episode's first observation; ended_obs the true next one
+            final_obs[step], raw_final_obs[step] = ended_obs, envs.raw_final_obs
+            episodes += [(step, *episode) for episode in ended]
+    rollout = dict(obs=obs, actions=actions, rewards=rewards, terminated=terminated, truncated=truncated,
+                   final_obs=final_obs, raw_obs=raw_obs, raw_final_obs=raw_final_obs, episodes=episodes)
+    return rollout, next_obs
+
+
+def next_state_values(agent: Agent, rollout: dict, next_obs: np.ndarray):
+    """(V(s_t), V(s_{t+1})) for the whole rollout in batched critic calls (two, three with truncations).
+
+    V(s_{t+1}) is 0 where the episode terminated, and the value of the final observation where it was
+    truncated (the time limit is not part of the task, so the return goes on past it).
+    """
+    num_steps, num_envs, obs_dim = rollout["obs"].shape
+    with torch.no_grad():
+        values = agent.get_value(torch.from_numpy(rollout["obs"])).numpy()
+        next_values = np.concatenate([values[1:], agent.get_value(torch.from_numpy(next_obs))[None].numpy()])
+        cut = rollout["truncated"] & ~rollout["terminated"]
+        if cut.any():
+            next_values[cut] = agent.get_value(torch.from_numpy(rollout["final_obs"][cut])).numpy()
+    next_values[rollout["terminated"]] = 0.0
+    return values, next_values
+
+
+def compute_gae(rewards, values, next_values, dones, gamma: float, gae_lambda: float):
+    """Generalized advantage estimation; arrays of shape (num_steps, num_envs).
+
+    next_values[t] is the value of the true next state (0 after termination); dones[t] (terminated or
+    truncated) stops the recursion, because step t+1 then belongs to the next episode.
+    """
+    deltas = rewards + gamma * next_values - values
+    carry = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(deltas)
+    last = np.zeros(deltas.shape[1], deltas.dtype)
+    for t in reversed(range(len(deltas))):
+        last = deltas[t] + carry[t] * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def normalize_per_minibatch(advantages: torch.Tensor, minibatch_size: int) -> torch.Tensor:
+    """Advantages standardised (mean 0, std 1) within each minibatch of minibatch_size consecutive ones.
+
+    What SB3 and CleanRL do to each minibatch inside the update loop, done for a whole epoch's
+    minibatches in one batched operation (five operations a minibatch are a tenth of its cost here).
+    A minibatch of a single advantage is left as it is, as in SB3.
+    """
+    def standardize(rows):  # one minibatch a row
+        return (rows - rows.mean(1, keepdim=True)) / (rows.std(1, keepdim=True) + 1e-8)
+
+    full = len(advantages) - len(advantages) % minibatch_size
+    head, tail = advantages[:full].view(-1, minibatch_size), advantages[full:]
+    if minibatch_size > 1 and len(head):
+        head = standardize(head)
+    if len(tail) > 1:
+        tail = standardize(tail[None])[0]
+    return torch.cat([head.reshape(-1), tail])
+
+
+def approx_kl(logratio: torch.Tensor) -> float:
+    """Unbiased low-variance estimate of KL(old || new) from log(new/old) of sampled actions (Schulman, 2020)."""
+    return ((logratio.exp() - 1) - logratio).mean().item()
+
+
+def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
+    """1 - Var(returns - values) / Var(returns): how much of the returns' variance the critic explains (NaN if none)."""
+    var_returns = np.var(returns)
+    return np.nan if var_returns == 0 else float(1 - np.var(returns - values) / var_returns)
+
+
+def distillation_loss(teacher_actions: torch.Tensor, teacher_std: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """H(N(teacher_actions, teacher_std^2), N(mean, exp(log_std)^2)), the cross-entropy between diagonal Gaussians summed over
+    the action dimensions, averaged over states: log sigma + log sqrt(2 pi) + (teacher_std^2 + (teacher - mean)^2) / (2 sigma^2)."""
+    per_dim = log_std + LOG_SQRT_2PI + (teacher_std.square() + (teacher_actions - mean).square()) * torch.exp(-2 * log_std) / 2
+    return per_dim.sum(-1).mean(-1)
+
+
+def kick_coefficient(initial: float, decay_fraction: float, progress: float) -> float:
+    """initial at the start, linearly down to 0 at decay_fraction of training (progress in [0, 1]), 0 after."""
+    return initial * max(0.0, 1.0 - progress / decay_fraction) if decay_fraction > 0 else 0.0
+
+
+def qdagger_coefficient(initial: float, recent_returns: list, random_return: float, teacher_return: float) -> float:
+    """QDagger's weight: initial * max(1 - p, 0), p the mean of recent_returns normalised from random (0) to teacher (1);
+    initial until there are 10 returns."""
+    if len(recent_returns) < 10:
+        return initial
+    progress = (np.mean(recent_returns[-10:]) - random_return) / (teacher_return - random_return)
+    return initial * max(1.0 - float(progress), 0.0)
+
+
+def check_args(args: Args):
+    check_flags(args, positive=("total_timesteps", "reward_scale", "num_steps", "num_envs", "update_epochs", "threads", "learning_rate",
+                                "adam_eps", "clip_coef", "max_grad_norm", "target_kl", "hidden_size", "eval_episodes"),
+                non_negative=("ent_coef", "vf_coef", "progress_interval", "eval_interval"), unit_interval=("gamma", "gae_lambda"))
+    check_flags(args, non_negative=("kick_coef", "kick_decay_fraction", "teacher_std"))
+    if not 0 < args.minibatch_size <= args.num_envs * args.num_steps:
+        raise UserError(f"--minibatch-size must be in 1..{args.num_envs * args.num_steps} (num_envs * num_steps)")
+    for wanted, module, extra in ((args.capture_video, "moviepy", "video"), (args.track, "wandb", "track")):
+        if wanted and importlib.util.find_spec(module) is None:  # refused before anything runs
+            raise UserError(f"--{'capture-video' if extra == 'video' else 'track'} needs {module}: pip install -e .[{extra}]")
+
+
+def main(args: Args):
+    made_by = provenance()  # read now: later edits to the work tree must not change what made this run
+    seeds = run_seeds(args)  # each an independent run; several share this process's update (see common/seeds.py)
+    random.seed(seeds[0])
+    np.random.seed(seeds[0])
+    torch.set_num_threads(args.threads)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    envs = [SameStepEnvs(args.env_id, args.num_envs, args.reward_mode, continuous=True) for _ in seeds]
+    envs = [NormalizeObservation(seed_envs) for seed_envs in envs] if args.norm_obs else envs  # an env transform
+    obs_dim, act_dim = envs[0].obs_dim, envs[0].single_action_space.shape[0]
+    args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
+    teacher, teacher_meta = load_critic_teacher(args.teacher, args.env_id, obs_dim, act_dim)  # frozen; does not move the RNG
+    scores = score_range(teacher_meta, args.env_id) if args.kick_schedule == "qdagger" else None
+    low, high = (torch.from_numpy(bound) for bound in (envs[0].single_action_space.low, envs[0].single_action_space.high))
+    teacher_std = torch.tensor(args.teacher_std) * (high - low) / 2  # in the env's units, as the student's actions are
+    runs = start_runs(args, seeds, envs)  # per seed: its envs, folder, logs, evaluator, RNGs
+    if args.capture_video:
+        runs[0].envs.record_video(os.path.join(runs[0].run_dir, "videos"))
+
+    for run in runs:
+        run.agent = run.build(lambda: Agent(obs_dim, act_dim, args.hidden_size, args.log_std_init))  # weights from the seed's torch RNG
+    pack = SeedPack([run.agent for run in runs])  # the seeds' agents as one, a leading seed axis on every weight
+    # torch.optim.Adam's update and clip_grad_norm_'s clipping on one flat tensor (a row a seed): see FlatAdam for why
+    optimizer = FlatAdam(pack, lr=args.learning_rate, eps=args.adam_eps)
+    for run in runs:
+        run.policy = NumpyMLP(run.agent.actor)  # evaluates the student; views the actor's weights (made after the pack moved them)
+        run.normalize_reward = RewardNormalizer(args.num_envs, args.gamma) if args.norm_reward else None
+
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = -(-args.total_timesteps // batch_size)  # ceil: at least total_timesteps, as SB3
+    # every seed's rollout in one collect_rollout, its envs and RNG its own, one actor forward a step for all (see PackEnvs)
+    next_obs = np.concatenate([run.envs.reset(seed=run.seed) for run in runs])
+    pack_envs, pack_rng = PackEnvs([run.envs for run in runs]), PackRNG([run.rng for run in runs], args.num_envs)
+    pack_actor = pack_policy(pack.stacked.actor, len(runs))
+    global_step, start_time, last_print = 0, time.time(), 0.0
+
+    try:
+        for iteration in range(1, num_iterations + 1):
+            raise_if_stopped()  # a Ctrl-C or SIGTERM asked to stop: unwind here, where it is safe
+            if args.anneal_lr:
+                optimizer.lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+
+            batches = []
+            std = np.concatenate([np.broadcast_to(run.agent.log_std.detach().exp().numpy(), (args.num_envs, act_dim)) for run in runs])
+            pack_rollout, next_obs = collect_rollout(pack_envs, pack_actor, std, pack_rng, next_obs, args.num_steps)  # every seed's
+            for run, (rollout, seed_next_obs) in zip(runs, pack_envs.split(pack_rollout, next_obs)):  # each seed's advantages, as alone
+                run.stats = {}  # this update's scalars of the seed, logged with its losses
+                values, next_values = next_state_values(run.agent, rollout, seed_next_obs)
+                rewards = rollout["rewards"] * args.reward_scale
+                run.check_finite("reward from the env", rewards, global_step)
+                dones = rollout["terminated"] | rollout["truncated"]
+                if run.normalize_reward:  # after any shaping: every method's learner sees one scale
+                    rewards = run.normalize_reward(rewards, rollout["terminated"])
+                advantages, returns = compute_gae(rewards, values, next_values, dones, args.gamma, args.gae_lambda)
+                for step, _, raw_return, length in rollout["episodes"]:
+                    run.log_episode(global_step + (step + 1) * args.num_envs, raw_return, length)
+
+                # flatten the batch; old log-probs in one batched actor call (the policy was fixed all rollout)
+                b_obs = torch.from_numpy(rollout["obs"].reshape(batch_size, obs_dim))
+                b_actions = torch.from_numpy(rollout["actions"].reshape(batch_size, act_dim))
+                with torch.no_grad():
+                    b_logprobs, _, _ = run.agent.log_prob_and_entropy(b_obs, b_actions)
+                    raw = torch.from_numpy(rollout["raw_obs"].reshape(batch_size, obs_dim))  # the teacher learned on raw observations
+                    b_teacher = low + (teacher.actor(raw) + 1.0) * (high - low) / 2  # one batched call; its [-1, 1] in the env's box
+                batches.append(Batch(obs=b_obs, actions=b_actions, logprobs=b_logprobs, advantages=torch.from_numpy(advantages.reshape(-1)),
+                                     returns=torch.from_numpy(returns.reshape(-1)), values=torch.from_numpy(values.reshape(-1)),
+                                     teacher_actions=b_teacher))
+                run.stats["kick/teacher_distance"] = (b_actions.clamp(low, high) - b_teacher).abs().mean().item()
+                run.stats["losses/explained_variance"] = explained_variance(values, returns)
+            global_step += batch_size
+            kick_coefs = [kick_coefficient(args.kick_coef, args.kick_decay_fraction, (iteration - 1) / num_iterations) if scores is None
+                          else qdagger_coefficient(args.kick_coef, run.episode_log.returns, *scores) for run in runs]  # a seed's each
+
+            record, active = UpdateRecord(), range(len(runs))  # active: the seeds whose epochs go on (see --target-kl)
+            for epoch in range(args.update_epochs):
+                record.new_epoch()
+                shuffled = []
+                for s, (run, batch) in enumerate(zip(runs, batches)):
+                    if s in active:  # each seed shuffles its own batch once an epoch; minibatches are then slices
+                        perm = torch.randperm(len(batch.obs), generator=run.generator)
+                        batch = Batch(*(field[perm] for field in batch))
+                        if args.norm_adv:
+                            batch = batch._replace(advantages=normalize_per_minibatch(batch.advantages, args.minibatch_size))
+                    shuffled.append(batch)
+                for stack in pack.minibatches(shuffled, args.minibatch_size, active):  # minibatch j of every seed, stacked
+                    agent, mb = stack.agent, stack.batch  # every field, and every loss below, has a leading seed axis
+                    newlogprob, entropy, mean = agent.log_prob_and_entropy(mb.obs, mb.actions)
+                    newvalue = agent.get_value(mb.obs)
+                    logratio = newlogprob - mb.logprobs
+                    ratio = logratio.exp()
+
+                    clipped_ratio = ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+                    pg_loss = torch.max(-mb.advantages * ratio, -mb.advantages * clipped_ratio).mean(-1)
+                    if args.clip_vloss:
+                        v_clipped = mb.values + (newvalue - mb.values).clamp(-args.clip_coef, args.clip_coef)
+                        v_loss = torch.max((newvalue - mb.returns) ** 2, (v_clipped - mb.returns) ** 2).mean(-1)
+                    else:
+                        v_loss = ((newvalue - mb.returns) ** 2).mean(-1)
+                    terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy.mean(-1))  # logged as losses/{name}
+                    loss = terms["policy_loss"] - args.ent_coef * terms["entropy"] + args.vf_coef * terms["value_loss"]
+                    if max(kick_coefs) > 0:  # once decayed, the loss (and its cost) is the baseline's
+                        terms["distill_loss"] = distillation_loss(mb.teacher_actions, teacher_std, mean, agent.log_std.unsqueeze(-2))
+                        coef = kick_coefs[stack.seeds[0]] if stack.rows[0] is None else torch.tensor(kick_coefs)  # per seed
+                        loss = loss + coef * terms["distill_loss"]
+
+                    optimizer.zero_grad()
+                    loss.sum().backward()  # the seeds share no weight: each gets the gradient of its own loss
+                    optimizer.clip_grad_norm(args.max_grad_norm, stack.seeds)  # each seed's gradient to its own global norm
+                    optimizer.step(stack.seeds)
+                    record.add(stack, terms, logratio)
+
+                # KL from the saved log-ratios, not per minibatch: a tenth of its cost
+                if args.target_kl is not None:
+                    active = [s for s in active if approx_kl(record.epoch_logratio(s)) <= args.target_kl]
+                    if not active:
+                        break
+
+            # once an update, not per minibatch: a NaN loss spreads to the weights, so both show it here
+            check_finite_seeds("weight", optimizer.flat, runs, global_step, "is the learning rate too large?")
+            for s, run in enumerate(runs):
+                mean_terms, logratio = record.seed(s)
+                run.check_finite("loss", torch.tensor(list(mean_terms.values())), global_step, "is the learning rate too large?")
+                if "distill_loss" in mean_terms:
+                    run.stats["kick/distill_loss"] = mean_terms.pop("distill_loss")
+                run.log_scalars(global_step, {
+                    "charts/learning_rate": optimizer.lr, "kick/coef": kick_coefs[s],
+                    **{f"losses/{name}": value for name, value in mean_terms.items()},
+                    "losses/approx_kl": approx_kl(logratio),
+                    "losses/clipfrac": ((logratio.exp() - 1.0).abs() > args.clip_coef).float().mean().item(),
+                    **run.stats, "charts/action_std": run.agent.log_std.detach().exp().mean().item(),
+                    "charts/SPS": int(global_step * len(runs) / (time.time() - start_time))})
+            evaluate_runs(runs, global_step, final=iteration == num_iterations,  # every seed's episodes stepped together
+                          log_stds=[run.agent.log_std.detach().numpy() for run in runs])
+            if time.time() - last_print >= args.progress_interval or iteration == num_iterations:
+                last_print = time.time()
+                print(progress_line(runs, global_step, num_iterations * batch_size, start_time), flush=True)
+    finally:  # a stopped run keeps what it logged
+        close_runs(runs)
+
+    seconds = time.time() - start_time
+    sps = int(global_step * len(runs) / seconds)  # env steps a second, every seed's
+    for run in runs:
+        if args.save_model:
+            save_agent(os.path.join(run.run_dir, "agent.pt"), run.agent.actor,  # the mean; the log std goes in the meta
+                       dict(env_id=args.env_id, obs_dim=obs_dim, n_actions=act_dim, hidden_sizes=run.agent.hidden_sizes, seed=run.seed,
+                            action_space="continuous", log_std=run.agent.log_std.detach().tolist(),
+                            **(run.envs.stats() if args.norm_obs else {})))
+        run.finish(dict(global_step=global_step, episodes=len(run.episode_log.returns), final_100_mean_return=run.episode_log.recent_mean(),
+                        sps=sps, seconds=seconds, seeds_in_process=len(runs), **made_by))
+    print(result_line(runs))
+    return [run.run_dir for run in runs]
+
+
+if __name__ == "__main__":
+    run_command(main, parse_args(Args), check_args, "stopped; what was logged so far is kept in its run folder")
