@@ -147,8 +147,7 @@ TUNING_SPACES = {
     "pbrs": {"alpha": ("log", 0.01, 10.0)},
     "kickstart": {"kick-coef": ("log", 0.1, 10.0), "kick-decay-fraction": ("float", 0.1, 1.0), "teacher-temperature": ("log", 0.005, 0.5)},
     "qdagger": {"kick-coef": ("log", 0.1, 10.0), "teacher-temperature": ("log", 0.005, 0.5)},
-    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20), "guide-steps": ("int", 20, 400),
-             "jsrl-eval-episodes": ("int", 2, 20)},  # h0 as jsrl-random's; the episodes of each evaluation of the combined policy
+    "jsrl": {"jsrl-tolerance": ("float", 0.0, 0.3), "curriculum-stages": ("int", 2, 20)},
     "hurl": {"hurl-lambda0": ("float", 0.5, 1.0), "hurl-schedule-fraction": ("log", 0.1, 10.0)},  # HuRL's lambd and ls_rate
     "bc": {"bc-episodes": ("int", 5, 50), "bc-epochs": ("int", 10, 200), "bc-lr": ("log", 3e-4, 1e-2)},
     "jsrl-random": {"guide-steps": ("int", 20, 400)},  # h0; the teacher's mean test episode is 189 steps

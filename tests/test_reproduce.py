@@ -21,7 +21,7 @@ TINY = ["--methods", "ppo", "prm", "--seeds", "1", "2", "--total-timesteps", "20
 
 TUNED = {  # what the tuning suite reads from results/tuning/*.json
     "prm": {"alpha": 2.5}, "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
-    "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7, "guide-steps": 50, "jsrl-eval-episodes": 3}}
+    "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}
 
 
 def suite_args(suite="paper", **overrides):

@@ -46,8 +46,7 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
 
     best = {"ppo": {"learning-rate": 1e-3, "ent-coef": 0.02}, "prm": {"alpha": 2.5}, "pbrs": {"alpha": 0.5},
             "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
-            "qdagger": {"kick-coef": 3.0, "teacher-temperature": 0.1},
-            "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7, "guide-steps": 50, "jsrl-eval-episodes": 3},
+            "qdagger": {"kick-coef": 3.0, "teacher-temperature": 0.1}, "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7},
             "hurl": {"hurl-lambda0": 0.8, "hurl-schedule-fraction": 2.0}}
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
