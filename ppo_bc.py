@@ -26,7 +26,7 @@ import torch.nn as nn
 from common.checkpoint import provenance
 from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
-from common.evaluate import save_agent
+from common.evaluate import play_episodes, save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp, sample_categorical
 from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
                           progress_line, result_line, run_seeds, start_runs)
@@ -256,18 +256,6 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
     return np.nan if var_returns == 0 else float(1 - np.var(returns - values) / var_returns)
 
 
-def teacher_episodes(envs, seed: int, teacher: NumpyMLP, episodes: int):
-    """(raw observations (steps, num_envs, obs_dim), actions, episodes ended as collect_rollout lists them) of the teacher's
-    greedy play, one forward a step for all envs, from their reset with seed until `episodes` episodes ended."""
-    envs.reset(seed=seed)
-    obs, actions, ended = [], [], []
-    while len(ended) < episodes:
-        obs.append(envs.raw_obs)
-        actions.append(teacher(envs.raw_obs).argmax(-1))  # the teacher learned on raw observations
-        ended += [(len(obs) - 1, *episode) for episode in envs.step(actions[-1])[5]]
-    return np.stack(obs), np.stack(actions), ended
-
-
 def behaviour_clone(run, obs: torch.Tensor, actions: torch.Tensor, args: Args) -> dict:
     """Fit run.agent.actor to the teacher's actions by cross-entropy, Adam over minibatches shuffled from the seed's own
     generator; logs bc/loss and bc/agreement (the clone's greedy action is the teacher's) each pass, x the pass."""
@@ -315,6 +303,7 @@ def main(args: Args):
     if args.bc_episodes:  # frozen: eval mode, no gradients; loading does not move the RNG
         args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
         teacher, _ = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)
+        greedy_teacher = NumpyMLP(teacher.net)
     runs = start_runs(args, seeds, envs)  # per seed: its envs, folder, logs, evaluator, RNGs
     if args.capture_video:
         runs[0].envs.record_video(os.path.join(runs[0].run_dir, "videos"))
@@ -324,7 +313,7 @@ def main(args: Args):
         run.bc_steps, run.bc = 0, dict(bc_teacher_steps=0, bc_teacher_episodes=0)
     bc_start = time.time()
     for run in runs if args.bc_episodes else []:  # before the pack, seed by seed: a pack's clone is its solo run's, bit for bit
-        raw_obs, actions, episodes = teacher_episodes(run.envs, run.seed, NumpyMLP(teacher.net), args.bc_episodes)
+        raw_obs, actions, episodes = play_episodes(run.envs, run.seed, lambda obs: greedy_teacher(obs).argmax(-1), args.bc_episodes)
         run.bc_steps = len(raw_obs) * args.num_envs
         for step, _, raw_return, length in episodes:  # the teacher's, never the student's returns
             run.writer.add_scalar("bc/teacher_return", raw_return, (step + 1) * args.num_envs)

@@ -23,11 +23,11 @@ import torch.nn as nn
 from common.checkpoint import provenance
 from common.cli import UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.env import NormalizeObservation, RewardNormalizer, SameStepEnvs
-from common.evaluate import save_agent
+from common.evaluate import play_episodes, save_agent
 from common.networks import FlatAdam, NumpyMLP, mlp
 from common.seeds import (PackEnvs, PackRNG, SeedPack, UpdateRecord, check_finite_seeds, close_runs, evaluate_runs, pack_policy,
                           progress_line, result_line, run_seeds, start_runs)
-from common.teacher import find_teacher, load_critic_teacher
+from common.teacher import find_teacher, load_critic_teacher, scaler
 
 
 @dataclass
@@ -264,18 +264,6 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
     return np.nan if var_returns == 0 else float(1 - np.var(returns - values) / var_returns)
 
 
-def teacher_episodes(envs, seed: int, teacher: NumpyMLP, to_env, episodes: int):
-    """(raw observations (steps, num_envs, obs_dim), actions in the env's box, episodes ended as collect_rollout lists them) of
-    the teacher's deterministic play, one forward a step for all envs, from their reset with seed until `episodes` episodes ended."""
-    envs.reset(seed=seed)
-    obs, actions, ended = [], [], []
-    while len(ended) < episodes:
-        obs.append(envs.raw_obs)
-        actions.append(to_env(teacher(envs.raw_obs)))  # the teacher learned on raw observations, its actions in [-1, 1]
-        ended += [(len(obs) - 1, *episode) for episode in envs.step(actions[-1])[5]]
-    return np.stack(obs), np.stack(actions), ended
-
-
 def behaviour_clone(run, obs: torch.Tensor, actions: torch.Tensor, args: Args) -> dict:
     """Fit run.agent.actor (the Gaussian's mean) to the teacher's actions by squared error, Adam over minibatches shuffled from
     the seed's own generator; logs bc/loss and bc/abs_error (the mean's distance to the teacher's action, per dimension) each
@@ -323,8 +311,7 @@ def main(args: Args):
     if args.bc_episodes:  # frozen: eval mode, no gradients; loading does not move the RNG
         args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
         teacher, _ = load_critic_teacher(args.teacher, args.env_id, obs_dim, act_dim)
-        low, high = envs[0].single_action_space.low, envs[0].single_action_space.high
-        to_env = lambda action: low + (action + 1.0) * 0.5 * (high - low)  # noqa: E731  the teacher's [-1, 1] in the env's box
+        to_env, teacher_actor = scaler(envs[0].single_action_space.low, envs[0].single_action_space.high), NumpyMLP(teacher.actor.net)
     runs = start_runs(args, seeds, envs)  # per seed: its envs, folder, logs, evaluator, RNGs
     if args.capture_video:
         runs[0].envs.record_video(os.path.join(runs[0].run_dir, "videos"))
@@ -340,7 +327,7 @@ def main(args: Args):
         run.bc_steps, run.bc = 0, dict(bc_teacher_steps=0, bc_teacher_episodes=0)
     bc_start = time.time()
     for run in runs if args.bc_episodes else []:  # before the pack, seed by seed: a pack's clone is its solo run's, bit for bit
-        raw_obs, actions, episodes = teacher_episodes(run.envs, run.seed, NumpyMLP(teacher.actor.net), to_env, args.bc_episodes)
+        raw_obs, actions, episodes = play_episodes(run.envs, run.seed, lambda obs: to_env(teacher_actor(obs)), args.bc_episodes)
         run.bc_steps = len(raw_obs) * args.num_envs
         for step, _, raw_return, length in episodes:  # the teacher's, never the student's returns
             run.writer.add_scalar("bc/teacher_return", raw_return, (step + 1) * args.num_envs)

@@ -55,7 +55,7 @@ from common.networks import FlatAdam, NumpyMLP
 from common.sb3_import import import_td3
 from common.seeds import SeedPack, check_finite_seeds, make_run_dirs, pack_policy, run_seeds
 from common.outputs import write_json
-from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher, teacher_json
+from common.teacher import CriticTeacher, check_overwrite, load_critic_teacher, save_critic_teacher, scaler, teacher_json
 from train_teacher import check_weights, snapshot_path, teacher_paths
 
 VALIDATION_SEED_OFFSET = 2_000_000  # as train_teacher.py: disjoint from training's and the test's
@@ -190,12 +190,6 @@ def check_args(args: Args):
         raise UserError("--import-sb3 and --evaluate: give one of them")
     if args.track and importlib.util.find_spec("wandb") is None:  # refused before anything runs
         raise UserError("--track needs wandb: pip install -e .[track]")
-
-
-def scaler(low, high):
-    """Maps actions in [-1, 1] to the box [low, high] (the env's, as a teacher's meta records it)."""
-    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
-    return lambda action: low + (np.asarray(action, np.float32) + 1.0) * 0.5 * (high - low)
 
 
 def test_and_save(path: str, teacher: CriticTeacher, args: Args, about: dict, spent: dict, cost_known: bool = True,

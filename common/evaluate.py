@@ -78,6 +78,19 @@ def run_episodes(envs: list, seeds, act):
     return returns, lengths
 
 
+def play_episodes(envs, seed: int, act, episodes: int):
+    """(raw observations (steps, num_envs, obs_dim), actions, episodes ended as collect_rollout lists them) of a frozen policy's
+    play in a script's SameStepEnvs, one act call a step for all envs on their raw observations (a teacher learned on those),
+    from their reset with seed until `episodes` episodes ended; the others' unfinished episodes are cut there."""
+    envs.reset(seed=seed)
+    obs, actions, ended = [], [], []
+    while len(ended) < episodes:
+        obs.append(envs.raw_obs)
+        actions.append(act(envs.raw_obs))
+        ended += [(len(obs) - 1, *episode) for episode in envs.step(actions[-1])[5]]
+    return np.stack(obs), np.stack(actions), ended
+
+
 MODES = ("deterministic", "sampled")
 
 

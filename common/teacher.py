@@ -7,6 +7,7 @@ steps, seed, evaluation, command, code version).
 
 import os
 
+import numpy as np
 import torch
 import torch.nn as nn
 
@@ -101,6 +102,12 @@ class TwinQ(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor):
         x = torch.cat([obs, action], -1)
         return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+
+def scaler(low, high):
+    """Maps a TD3 teacher's actions in [-1, 1] to the box [low, high] (the env's, as a teacher's meta records it)."""
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    return lambda action: low + (np.asarray(action, np.float32) + 1.0) * 0.5 * (high - low)
 
 
 class CriticTeacher(nn.Module):

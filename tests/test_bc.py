@@ -12,7 +12,7 @@ import ppo_baseline
 import ppo_bc
 from common.checkpoint import load_checkpoint
 from common.env import NormalizeObservation, SameStepEnvs
-from common.evaluate import load_agent_actor, read_evaluations
+from common.evaluate import load_agent_actor, play_episodes, read_evaluations
 from common.metrics import read_episodes, read_updates
 from common.networks import NumpyMLP
 from tests.helpers import CounterEnv, run_in_process, short_run, tiny_teacher  # noqa: F401  (CounterEnv registers Counter-v0)
@@ -38,7 +38,7 @@ class RecordingTeacher:
 def test_the_teacher_plays_whole_episodes_on_raw_observations_and_the_other_envs_are_cut_with_the_last():
     teacher = RecordingTeacher()
     envs = NormalizeObservation(SameStepEnvs("Counter-v0", 2))  # each env: episodes of 5 (truncated), 3 (terminated), 5, ... steps
-    raw_obs, actions, episodes = ppo_bc.teacher_episodes(envs, 0, teacher, 3)
+    raw_obs, actions, episodes = play_episodes(envs, 0, lambda obs: teacher(obs).argmax(-1), 3)
     # both envs end their first episode at step 5 and their second at step 8: the third episode ends there, the fourth with it
     assert [(step, env, length) for step, env, _, length in episodes] == [(4, 0, 5), (4, 1, 5), (7, 0, 3), (7, 1, 3)]
     assert raw_obs.shape == (8, 2, 2) and (actions == 1).all()
@@ -71,7 +71,7 @@ def test_the_clone_agrees_with_its_teacher_on_the_teachers_states_far_above_chan
                      eval_interval=0, save_model=True)
     result = summary(ppo_bc.main(args)[0])
     # the teacher's episodes again, from the same seed: its states and greedy actions, against the saved clone's
-    raw_obs, actions, _ = ppo_bc.teacher_episodes(SameStepEnvs("LunarLander-v3"), 3, NumpyMLP(teacher.net), 5)
+    raw_obs, actions, _ = play_episodes(SameStepEnvs("LunarLander-v3"), 3, lambda obs: NumpyMLP(teacher.net)(obs).argmax(-1), 5)
     clone, _ = load_agent_actor(str(tmp_path / "bc" / "agent.pt"))
     with torch.no_grad():
         agreement = (clone(torch.from_numpy(raw_obs.reshape(-1, 8))).argmax(-1).numpy() == actions.reshape(-1)).mean()
@@ -173,8 +173,8 @@ def test_the_continuous_clone_fits_its_teachers_actions_in_the_envs_box(tmp_path
                                                       teacher=str(tmp_path / "teacher.pt"), bc_episodes=2, bc_epochs=200, bc_only=True,
                                                       norm_obs=False, eval_interval=0, save_model=True))[0])
     to_env = lambda action: -2.0 + (action + 1.0) * 2.0  # noqa: E731  [-1, 1] -> [-2, 2]
-    raw_obs, actions, _ = ppo_bc_continuous.teacher_episodes(SameStepEnvs("Pendulum-v1", continuous=True), 3,
-                                                             NumpyMLP(teacher.actor.net), to_env, 2)  # the same episodes again
+    actor = NumpyMLP(teacher.actor.net)
+    raw_obs, actions, _ = play_episodes(SameStepEnvs("Pendulum-v1", continuous=True), 3, lambda obs: to_env(actor(obs)), 2)  # again
     assert actions.shape == (400, 1, 1) and np.abs(actions).max() <= 2.0 and actions.std() > 0.05  # the teacher's, in the box
     clone, _ = load_agent_actor(str(tmp_path / "bc" / "agent.pt"))
     with torch.no_grad():
