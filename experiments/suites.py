@@ -110,7 +110,8 @@ SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kic
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
                  "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl"),
-                 "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"), "mujoco": ("ppo", "prm", "pbrs", "hurl")}
+                 "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"),
+                 "mujoco": ("ppo", "prm", "pbrs", "hurl", "kickstart", "bc")}
 SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
              "controls": "results/controls", "tuning": "results/tuning", "minigrid": "results/minigrid", "mujoco": "results/mujoco"}

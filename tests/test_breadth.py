@@ -69,7 +69,10 @@ def test_every_mujoco_student_runs_at_cleanrls_continuous_settings_and_is_evalua
         assert command[0].endswith("_continuous.py") and "--anneal-lr" in command and "--clip-vloss" in command
         assert command[command.index("--ent-coef") + 1] == "0" and command[command.index("--vf-coef") + 1] == "0.25"
         assert command.count("--eval-interval") == 1 and command[command.index("--eval-interval") + 1] == "25000"
-    assert {"prm__alpha0.01__regret-normalize__300k", "hurl__300k"} <= {c.key for c in cells}
+    keys = {c.key for c in cells}
+    assert {"prm__alpha0.01__regret-normalize__300k", "hurl__300k", "kickstart__300k", "bc__300k"} <= keys
+    for task in suites.MUJOCO:  # kickstarting with both teachers, as on MiniGrid
+        assert f"kickstart__step{suites.MID_TEACHER_STEPS[task.env_id]}__300k" in {c.key for c in cells if c.task == task}
     assert planned("paper")[0].command(7)[-4:] == list(suites.EVAL_FLAGS)  # the other suites' runs are as they were
 
 
