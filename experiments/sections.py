@@ -260,7 +260,8 @@ def aggregate(ctx) -> list:
     finish(fig, ctx, "profile.png")
     return ["## Across the tasks", "",
             "Each run's deterministic final return, normalised per task as (return - random) / (teacher - random): 0 is the random "
-            "policy's return (`results/random_baselines.json`: " + ", ".join(f"{t.env_id} {random[t.env_id]:.1f}" for t in tasks)
+            "policy's return (`results/random_baselines.json`: "
+            + ", ".join(f"{t.env_id} {random[t.env_id]:.{t.digits + 1}f}" for t in tasks)  # a decimal finer than the returns
             + "), 1 the task's teacher's test return. The IQM pools every run of every task; its 95% CI is a stratified percentile "
             f"bootstrap (runs resampled within each task; {ctx.seeds} a task, so the interval is too narrow). rliable's definitions.", "",
             *table(["method", "IQM of normalised scores [95% CI]", "median per task (" + ", ".join(t.name for t in tasks) + ")"], rows),

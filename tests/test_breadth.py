@@ -94,6 +94,7 @@ def test_a_suite_without_its_extra_is_refused_in_one_line_before_any_run(suite, 
 @pytest.mark.parametrize("suite, module", [("minigrid", "minigrid"), ("mujoco", "mujoco")])
 def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(suite, module, tmp_path, monkeypatch):
     pytest.importorskip(module)
+    monkeypatch.setattr(suites, "EVAL_EPISODES", 2)  # CI's time: an untrained HalfCheetah runs 1,000 steps an episode
     if suite == "minigrid":  # CI's time: two of its tasks, PRM at alpha 1 only (the plan's own test checks every cell)
         monkeypatch.setitem(suites.SUITE_TASKS, "minigrid", suites.SUITE_TASKS["minigrid"][:2])
         monkeypatch.setattr(suites, "SPARSE_ALPHAS", ())
