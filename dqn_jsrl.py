@@ -91,6 +91,8 @@ class Args:
     # Algorithm: the shipped LunarLander teacher's settings; other envs take their PRESETS as defaults
     env_id: str = "LunarLander-v3"
     """the id of the Gymnasium environment (discrete actions)"""
+    reward_mode: Literal["dense", "delayed"] = "dense"
+    """dense: the env's reward each step; delayed: each episode's summed reward paid at its last step, 0 before (logged returns stay raw)"""
     total_timesteps: int = 500_000
     """total environment steps (LunarLander: 500k, the paper's teacher budget)"""
     learning_rate: float = 6.3e-4
@@ -328,7 +330,7 @@ def main(args: Args):
     # Adam's moments of dead ReLU units decay through subnormal floats, which this CPU computes ~5x slower (the
     # fused Adam step went from 60 to 340 us): flush them to zero while training (undone below, it is process-wide)
     torch.set_flush_denormal(True)
-    seed_envs = [SameStepEnvs(args.env_id, 1) for _ in seeds]
+    seed_envs = [SameStepEnvs(args.env_id, 1, args.reward_mode) for _ in seeds]
     obs_dim, n_actions = seed_envs[0].obs_dim, int(seed_envs[0].single_action_space.n)
     args.teacher = find_teacher(args.teacher, args.env_id)  # the file used, recorded with the flags
     teacher, teacher_meta = load_teacher(args.teacher, args.env_id, obs_dim, n_actions)  # frozen; does not move the RNG

@@ -92,6 +92,30 @@ def counter_run(tmp_path, monkeypatch, name, **flags):
     return str(tmp_path / name), buffer.obs[:buffer.size], buffer.actions[:buffer.size], evaluated
 
 
+def test_the_delayed_reward_mode_pays_the_learner_each_episode_at_its_end_and_logs_raw_returns(tmp_path, monkeypatch):
+    buffers = []
+
+    class Buffer(dqn_jsrl.ReplayBuffer):
+        def __init__(self, *args):
+            super().__init__(*args)
+            buffers.append(self)
+
+    monkeypatch.setattr(dqn_jsrl, "ReplayBuffer", Buffer)
+    guide = counter_guide(tmp_path / "guide.pt", test_env_steps=20)
+    for mode in ("dense", "delayed"):  # Counter-v0 pays 1 a step; its episodes are truncated at 5 steps and terminate at 3 in turn
+        dqn_jsrl.main(dqn_jsrl.Args(env_id="Counter-v0", total_timesteps=40, learning_starts=40, buffer_size=64, batch_size=8,
+                                    hidden_sizes=(8,), eval_interval=40, eval_episodes=1, test_episodes=1, progress_interval=1e9,
+                                    guide_steps=0, teacher=guide,
+                                    reward_mode=mode, runs_dir=str(tmp_path), run_name=mode, save_path=str(tmp_path / f"{mode}.pt")))
+    dense, delayed = buffers
+    lengths = [s.stop - s.start for s in episodes_in(delayed.obs[:delayed.size])][:-1]  # the last may be cut by the budget
+    ends = np.cumsum(lengths) - 1
+    assert (dense.rewards[:ends[-1] + 1] == 1).all() and lengths[:2] == [5, 3]
+    np.testing.assert_array_equal(delayed.rewards[ends], lengths)  # the episode's raw return, paid at its last step
+    assert delayed.rewards[:ends[-1] + 1].sum() == sum(lengths) and (delayed.terminated[ends] == 1).all()  # a paid end ends it
+    np.testing.assert_array_equal(read_episodes(str(tmp_path / "dense"))["return"], read_episodes(str(tmp_path / "delayed"))["return"])
+
+
 def episodes_in(obs: np.ndarray) -> list:
     """The buffer's transitions split by episode (Counter-v0's obs[0] is the step within its episode: 0 starts one)."""
     starts = list(np.flatnonzero(obs[:, 0] == 0)) + [len(obs)]
