@@ -42,7 +42,8 @@ METHODS = {
     "qdagger": Method("Kickstarting, QDagger's schedule", ("ppo_kickstart.py", "--kick-schedule", "qdagger"), True),
     "sb3-ppo": Method("SB3 PPO (peer, same config)", ("benchmarks/sb3_peers.py", "--algo", "ppo"), False),
 }
-DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only")
+DEFAULT_METHODS = ("ppo", "prm", "physics", "prm+physics", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only", "jsrl-random", "dqn",
+                   "dqn-jsrl")
 COLORS = {"ppo": "tab:blue", "prm": "tab:orange", "physics": "tab:green", "prm+physics": "tab:red", "pbrs": "tab:purple",
           "kickstart": "tab:brown", "jsrl": "tab:pink", "hurl": "tab:olive", "qdagger": "tab:cyan", "bc": "gold", "bc-only": "khaki",
           "dqn": "navy", "dqn-jsrl": "crimson", "jsrl-random": "hotpink",
@@ -106,7 +107,8 @@ MUJOCO = tuple(Task(env_id, why=why, continuous=True, student_flags=CLEANRL_CONT
 SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYED), "teacher": (LUNAR,),
                "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,),
                "minigrid": MINIGRID, "mujoco": MUJOCO}
-SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
+SUITE_METHODS = {"paper": DEFAULT_METHODS,
+                 "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only", "jsrl-random", "dqn", "dqn-jsrl"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
                  "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl"),
