@@ -353,6 +353,7 @@ def main(args: Args):
     acting_q = pack_policy(q_network.net, len(runs))  # every seed's greedy action in one numpy forward a step
     for run in runs:
         run.acting = run.policy = NumpyMLP(run.q_network.net)  # the student alone, as run.evaluator evaluates it: never the guide
+        run.evaluator.epsilon = args.end_e  # its sampled mode: the epsilon-greedy policy it acts by at the end, not a softmax of Q
         run.curriculum = JumpStartCurriculum(guide_steps if args.jsrl_strategy == "curriculum" else 0, args.curriculum_stages,
                                              args.jsrl_window, args.jsrl_tolerance, args.env_id, args.jsrl_eval_episodes,
                                              args.jsrl_eval_interval, run.seed)  # at 0 (random, --guide-steps 0): no evaluations

@@ -96,9 +96,10 @@ MODES = ("deterministic", "sampled")
 
 class StudentEvaluator:
     """The student alone, evaluated every `interval` env steps of training and at the end: `episodes` episodes acting
-    deterministically (its greedy action, or its Gaussian's mean) and the same start states sampled as it trains. Each
-    evaluation has start states of its own (env seeds PERIODIC_EVAL_SEED_OFFSET + k * episodes + i at the k-th), held out
-    from training's: a final score over the last 3 evaluations is 3 * episodes distinct states.
+    deterministically (its greedy action, or its Gaussian's mean) and the same start states sampled as it trains (a
+    Q-learner's: epsilon-greedy at .epsilon). Each evaluation has start states of its own (env seeds PERIODIC_EVAL_SEED_OFFSET
+    + k * episodes + i at the k-th), held out from training's: a final score over the last 3 evaluations is 3 * episodes
+    distinct states.
 
     It has envs and a random generator of its own, so training never sees it: a run with evaluation gives the same
     training episodes as one without. Its env steps are not training samples but are counted (env_steps). Each episode is
@@ -110,6 +111,7 @@ class StudentEvaluator:
         self.rng = np.random.default_rng([seed, PERIODIC_EVAL_SEED_OFFSET])
         self.next_step, self.env_steps, self.count, self.means = interval, 0, 0, {mode: [] for mode in MODES}
         self.seconds = 0.0  # spent in its evaluations (in a pack's, the whole pack's: they step together)
+        self.epsilon = None  # a Q-learner's sampled mode: epsilon-greedy at this epsilon (its behaviour policy), not a softmax of Q
         self.file = create(os.path.join(run_dir, EVAL_FILE), newline="") if interval > 0 else None
         if self.file:
             self.csv = csv.writer(self.file)
@@ -134,6 +136,9 @@ class StudentEvaluator:
 
         def act(obs, index):  # envs 0..n-1 act deterministically, n..2n-1 sample (Gumbel-max for logits), from its own RNG
             out, sampled = policy(normalize(obs) if normalize else obs), index >= n
+            if self.epsilon is not None:
+                explore = sampled & (self.rng.random(len(out)) < self.epsilon)
+                return np.where(explore, self.rng.integers(out.shape[-1], size=len(out)), out.argmax(-1))
             if std is None:
                 return np.where(sampled, (out + self.rng.gumbel(size=out.shape)).argmax(-1), out.argmax(-1))
             return (out + sampled[:, None] * std * self.rng.standard_normal(out.shape)).astype(np.float32)
@@ -162,6 +167,8 @@ class StudentEvaluator:
         """The student alone at the end, each mode: eval_last_return, the last evaluation's mean, and eval_final_return, the mean
         of the last EVAL_WINDOW evaluations' episodes (what reports rank on, as runs.csv's eval_final_return); None unevaluated."""
         out = dict(eval_env_steps=self.env_steps, eval_seconds=self.seconds)
+        if self.epsilon is not None:
+            out["eval_sampled_epsilon"] = self.epsilon
         for mode, suffix in (("deterministic", ""), ("sampled", "_sampled")):
             means = self.means[mode]
             out[f"eval_last_return{suffix}"] = means[-1] if means else None

@@ -18,7 +18,7 @@ from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
-from experiments.suites import ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, suite_home, task_threshold
+from experiments.suites import METHODS, ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, suite_home, task_threshold
 from experiments.tables import fmt_stats, fmt_comparison, fmt_p
 
 
@@ -89,7 +89,9 @@ def header(ctx: Context, title: str) -> list:
              "- ± is the sample standard deviation over seeds (ddof=1); times to solve with censored runs are bounds, given as k/n "
              "solved with no ±",
              f"- the student alone: {eval_episodes(ctx.runs)} episodes a mode every evaluation, deterministic (greedy, or the "
-             "Gaussian's mean) and sampled on the same start states, new start states each evaluation; the final return is the mean "
+             "Gaussian's mean) and sampled" + (" (a DQN student: epsilon-greedy at its final epsilon)" if any(
+                 METHODS[c.method].command[0] == "dqn_jsrl.py" for c in ctx.cells) else "")
+             + " on the same start states, new start states each evaluation; the final return is the mean "
              "of the last 3 evaluations (3 x that many distinct start states); runs are ranked on the deterministic one",
              f"- comparisons: P(X > Y) with a 95% percentile bootstrap over the {n} seeds a side, or a cell's fewer (too narrow at this "
              "n), the exact "

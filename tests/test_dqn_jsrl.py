@@ -175,3 +175,19 @@ def test_the_curriculum_steps_h_down_and_its_evaluations_are_paid_out_of_the_bud
     assert len(obs) == summary["global_step"] and updates["jsrl/guide_steps"][1][-1] == 0  # Counter's returns hold: 4, 2, 0
     episodes = read_episodes(run_dir)
     assert set(episodes["guided_steps"]) >= {4, 0} and summary["eval_final_return"] is not None
+
+
+def test_a_q_learners_sampled_evaluation_is_epsilon_greedy_at_its_final_epsilon_not_a_softmax_of_its_q_values(tmp_path):
+    from common.evaluate import StudentEvaluator
+
+    evaluator = StudentEvaluator("CartPole-v1", str(tmp_path), None, 0, 2000, seed=0)  # interval 0: no envs, its actor alone
+    q_values = lambda obs: np.tile(np.float32([0.0, 0.1]), (len(obs), 1))  # noqa: E731  greedy 1; a softmax picks 0 ~48% of the time
+    obs, index = np.zeros((4000, 4), np.float32), np.arange(4000)
+    for epsilon in (0.0, 0.2):
+        evaluator.epsilon = epsilon
+        actions = evaluator.actor(q_values)(obs, index)
+        assert (actions[:2000] == 1).all()  # the deterministic half: greedy
+        assert abs((actions[2000:] == 0).mean() - epsilon / 2) < 0.03  # sampled: a random action with probability epsilon
+    cartpole_run(tmp_path, "dqn", guide_steps=0, end_e=0.07)
+    summary = json.load(open(tmp_path / "dqn" / "summary.json"))
+    assert summary["eval_sampled_epsilon"] == 0.07 and summary["eval_final_return_sampled"] is not None
