@@ -296,5 +296,7 @@ def test_one_seed_is_bit_for_bit_the_teacher_the_code_before_teacher_packs_made(
         assert now.keys() == then.keys() and all(torch.equal(now[k], then[k]) for k in now)
     now, then = read_episodes(str(tmp_path / "now")), read_episodes(str(tmp_path / "before"))
     assert all(np.array_equal(now[c], then[c]) for c in then)
-    if script == "dqn_jsrl.py":
-        assert (tmp_path / "now" / "eval.csv").read_bytes() == (tmp_path / "before" / "eval.csv").read_bytes()
+    if script == "dqn_jsrl.py":  # its sampled mode is epsilon-greedy since 2530eb1 (a softmax of Q before): the same episodes' seeds
+        lines = {name: (tmp_path / name / "eval.csv").read_bytes().splitlines() for name in ("now", "before")}
+        assert [x for x in lines["now"] if b",sampled," not in x] == [x for x in lines["before"] if b",sampled," not in x]
+        assert [x.split(b",")[:4] for x in lines["now"]] == [x.split(b",")[:4] for x in lines["before"]]
