@@ -67,21 +67,28 @@ def counter_guide(path, test_env_steps=None):
     return str(path)
 
 
-def counter_run(tmp_path, monkeypatch, name, **flags):
-    """A dqn_jsrl.py run on Counter-v0 whose learner acts at random (learning_starts covers it), the counter guide acting 1;
-    returns (run folder, its replay buffer's transitions (obs, actions) in order, the policies its student evaluations ran)."""
-    buffers, evaluated, student_alone = [], [], dqn_jsrl.evaluate_runs
+def recorded_buffers(monkeypatch) -> list:
+    """The replay buffers dqn_jsrl.py makes from now on, in the order made."""
+    buffers = []
 
     class Buffer(dqn_jsrl.ReplayBuffer):
         def __init__(self, *args):
             super().__init__(*args)
             buffers.append(self)
 
+    monkeypatch.setattr(dqn_jsrl, "ReplayBuffer", Buffer)
+    return buffers
+
+
+def counter_run(tmp_path, monkeypatch, name, **flags):
+    """A dqn_jsrl.py run on Counter-v0 whose learner acts at random (learning_starts covers it), the counter guide acting 1;
+    returns (run folder, its replay buffer's transitions (obs, actions) in order, the policies its student evaluations ran)."""
+    buffers, evaluated, student_alone = recorded_buffers(monkeypatch), [], dqn_jsrl.evaluate_runs
+
     def evaluate_runs(runs, global_step, final=False):
         evaluated.append(runs[0].policy)
         return student_alone(runs, global_step, final)
 
-    monkeypatch.setattr(dqn_jsrl, "ReplayBuffer", Buffer)
     monkeypatch.setattr(dqn_jsrl, "evaluate_runs", evaluate_runs)
     fields = dict(env_id="Counter-v0", total_timesteps=120, learning_starts=120, buffer_size=200, batch_size=8, hidden_sizes=(8,),
                   eval_interval=40, eval_episodes=2, test_episodes=2, progress_interval=1e9, runs_dir=str(tmp_path), run_name=name,
@@ -93,14 +100,7 @@ def counter_run(tmp_path, monkeypatch, name, **flags):
 
 
 def test_the_delayed_reward_mode_pays_the_learner_each_episode_at_its_end_and_logs_raw_returns(tmp_path, monkeypatch):
-    buffers = []
-
-    class Buffer(dqn_jsrl.ReplayBuffer):
-        def __init__(self, *args):
-            super().__init__(*args)
-            buffers.append(self)
-
-    monkeypatch.setattr(dqn_jsrl, "ReplayBuffer", Buffer)
+    buffers = recorded_buffers(monkeypatch)
     guide = counter_guide(tmp_path / "guide.pt", test_env_steps=20)
     for mode in ("dense", "delayed"):  # Counter-v0 pays 1 a step; its episodes are truncated at 5 steps and terminate at 3 in turn
         dqn_jsrl.main(dqn_jsrl.Args(env_id="Counter-v0", total_timesteps=40, learning_starts=40, buffer_size=64, batch_size=8,
