@@ -12,6 +12,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite envs    # MiniGrid and MuJoCo: the env alone, PPO against SB3's, the teacher (.[minigrid,mujoco])
 """
 
+import functools
 import json
 import os
 import subprocess
@@ -112,13 +113,18 @@ SEED_SCRIPTS = [("ppo_baseline.py", ["ppo_baseline.py"], "LunarLander-v3"),
                 ("ppo_continuous.py", ["ppo_continuous.py"], "LunarLanderContinuous-v3")]
 
 
-def env_floor(env_id: str, steps: int = 20_000) -> float:
-    """Seconds per env step of the env alone (random actions, resets included): the cost no batching of the learner removes."""
+def env_floor(env_id: str, steps: int = 20_000, minigrid_own_view: bool = False) -> float:
+    """Seconds per env step of the env alone (random actions, resets included): the cost no batching of the learner removes.
+    minigrid_own_view: a MiniGridFlat env with MiniGrid's own gen_obs in place of common.env.minigrid_view, its peer."""
     import time
 
     import gymnasium as gym
 
     env = gym.make(env_id)
+    if minigrid_own_view:
+        from minigrid.minigrid_env import MiniGridEnv
+
+        env.unwrapped.gen_obs = functools.partial(MiniGridEnv.gen_obs, env.unwrapped)
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(steps)]
@@ -222,6 +228,10 @@ def envs_suite(args: Args, scratch: str) -> tuple:
              "| task | env alone, CPU us a step | PPO (ours), CPU-s per 1k | SB3 PPO, CPU-s per 1k | SB3 / ours, median (per repeat) "
              "| teacher script | teacher, CPU-s per 1k (steps) |", "|---|---|---|---|---|---|---|"]
     headline, floors = {}, {env_id: env_floor(env_id, args.floor_steps) for env_id in ENV_ALONE}
+    own_views = {env_id: [] for env_id in ENV_ALONE if env_id.startswith("MiniGridFlat-")}  # (ours, MiniGrid's gen_obs) a repeat
+    for _ in range(args.repeats):
+        for env_id, pairs in own_views.items():
+            pairs.append((env_floor(env_id, args.floor_steps), env_floor(env_id, args.floor_steps, minigrid_own_view=True)))
     for env_id, ppo, teacher, teacher_steps in tasks:
         ours, sb3, taught = (results[(env_id, kind)] for kind in ("ours", "sb3", "teacher"))
         ratios = [b / a for a, b in zip(ours, sb3)]
@@ -231,12 +241,21 @@ def envs_suite(args: Args, scratch: str) -> tuple:
         lines.append(f"| {env_id} | {floor:.0f} | {statistics.median(ours):.2f} | {statistics.median(sb3):.2f} | "
                      f"{statistics.median(ratios):.2f}x ({', '.join(f'{x:.2f}' for x in ratios)}) | {teacher[0]} | "
                      f"{statistics.median(taught):.2f} ({args.teacher_steps or teacher_steps:,}) |")
-    lines += ["", "The env alone (random actions, resets included), every task of the new suites beside LunarLander:", "",
-              "| env | CPU us a step | env steps per CPU-second |", "|---|---|---|"]
+    lines += ["", "The env alone (random actions, resets included), every task of the new suites beside LunarLander. A MiniGridFlat "
+              "env computes MiniGrid's view by common.env.minigrid_view (the same observation); beside it, the same env with "
+              f"MiniGrid's own gen_obs, the two back to back in each of {args.repeats} repeats, and their ratio a repeat:", "",
+              "| env | CPU us a step | env steps per CPU-second | with MiniGrid's own gen_obs, CPU us a step | its time over ours, "
+              "median (per repeat) |", "|---|---|---|---|---|"]
     for env_id in ENV_ALONE:
-        floor = floors[env_id]
+        floor, pairs = floors[env_id], own_views.get(env_id)
         headline.setdefault(env_id, {})["env_us"] = floor * 1e6
-        lines.append(f"| {env_id} | {floor * 1e6:.0f} | {1 / floor:,.0f} |")
+        own = "– | –"
+        if pairs:
+            ratios = [theirs / ours for ours, theirs in pairs]
+            headline[env_id]["minigrid_own_view_ratio"] = statistics.median(ratios)
+            own = (f"{statistics.median(theirs for _, theirs in pairs) * 1e6:.0f} | {statistics.median(ratios):.2f}x "
+                   f"({', '.join(f'{x:.2f}' for x in ratios)})")
+        lines.append(f"| {env_id} | {floor * 1e6:.0f} | {1 / floor:,.0f} | {own} |")
     return lines, headline
 
 

@@ -41,6 +41,32 @@ def test_a_minigrid_observation_is_its_view_then_its_direction_and_the_reward_is
     assert gym.spec("MiniGridFlat-DoorKey-5x5-v0").reward_threshold == MINIGRID_SUCCESS
 
 
+def test_the_flat_minigrid_view_is_minigrids_own_gen_obs_on_every_task():
+    pytest.importorskip("minigrid")
+    import gymnasium as gym
+    from minigrid.minigrid_env import MiniGridEnv
+
+    from common.env import MINIGRID_TASKS
+
+    rng, seen = np.random.default_rng(0), {"carrying": 0, "open door": 0, "occluded": 0, "outside the grid": 0}
+    for task, kwargs in [(task, {}) for task in MINIGRID_TASKS] + [("DoorKey-8x8-v0", dict(see_through_walls=True))]:
+        env = gym.make(f"MiniGridFlat-{task}", **kwargs).unwrapped
+        env.reset(seed=int(rng.integers(1000)))
+        for _ in range(1500):
+            ours, theirs = env.gen_obs(), MiniGridEnv.gen_obs(env)  # the patched method, MiniGrid's own
+            assert np.array_equal(ours["image"], theirs["image"]) and ours["image"].dtype == theirs["image"].dtype
+            assert (ours["direction"], ours["mission"]) == (theirs["direction"], theirs["mission"])
+            seen["carrying"] += env.carrying is not None
+            seen["open door"] += bool(((theirs["image"][..., 0] == 4) & (theirs["image"][..., 2] == 0)).any())
+            seen["occluded"] += bool((theirs["image"][..., 0] == 0).any())
+            seen["outside the grid"] += not (0 <= env.get_view_exts()[0] and env.get_view_exts()[2] <= env.width)
+            action = int(rng.choice(7, p=[0.2, 0.2, 0.35, 0.15, 0.02, 0.08, 0.0]))  # forward and pick-up more often than random
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset(seed=int(rng.integers(1000)))
+    assert min(seen.values()) > 0, seen  # the random walks met every case the view handles
+
+
 @pytest.mark.parametrize("script, env_id, module, extra", [
     ("ppo_baseline.py", "MiniGridFlat-DoorKey-5x5-v0", "minigrid", "minigrid"),
     ("train_teacher.py", "MiniGridFlat-DoorKey-5x5-v0", "minigrid", "minigrid"),
