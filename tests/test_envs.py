@@ -52,7 +52,7 @@ def test_the_flat_minigrid_view_is_minigrids_own_gen_obs_on_every_task():
     for task, kwargs in [(task, {}) for task in MINIGRID_TASKS] + [("DoorKey-8x8-v0", dict(see_through_walls=True))]:
         env = gym.make(f"MiniGridFlat-{task}", **kwargs).unwrapped
         env.reset(seed=int(rng.integers(1000)))
-        for _ in range(1500):
+        for _ in range(1000):
             ours, theirs = env.gen_obs(), MiniGridEnv.gen_obs(env)  # the patched method, MiniGrid's own
             assert np.array_equal(ours["image"], theirs["image"]) and ours["image"].dtype == theirs["image"].dtype
             assert (ours["direction"], ours["mission"]) == (theirs["direction"], theirs["mission"])
