@@ -37,7 +37,7 @@ class FlatMiniGrid(gym.ObservationWrapper):
 
 def minigrid_view(env) -> dict:
     """MiniGridEnv.gen_obs, the same observation (a test holds it equal on every task), computed without the Grid objects
-    that its slice, its agent_dir + 1 rotations and its occlusion pass build each step (results/speed_envs.md: the cost).
+    that its slice, its agent_dir + 1 rotations and its occlusion pass build each step (results/speed_minigrid_view.md: the cost).
     Cell k = i * size + j of the view is i to the right and j ahead, as MiniGrid's own rotated sub-grid indexes it."""
     from minigrid.core.world_object import Wall
 
