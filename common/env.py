@@ -1,6 +1,8 @@
 """Environment factory shared by every script."""
 
 import functools
+import itertools
+import operator
 
 import gymnasium as gym
 import numpy as np
@@ -39,47 +41,54 @@ def minigrid_view(env) -> dict:
     """MiniGridEnv.gen_obs, the same observation (a test holds it equal on every task), computed without the Grid objects
     that its slice, its agent_dir + 1 rotations and its occlusion pass build each step (results/speed_minigrid_view.md: the cost).
     Cell k = i * size + j of the view is i to the right and j ahead, as MiniGrid's own rotated sub-grid indexes it."""
-    from minigrid.core.world_object import Wall
-
     size, grid = env.agent_view_size, env.grid
     top_x, top_y, _, _ = env.get_view_exts()
-    width, height, cells, wall = grid.width, grid.height, grid.grid, Wall()  # outside the grid, a wall as MiniGrid's slice
-    view = [cells[(top_y + b) * width + top_x + a] if 0 <= top_x + a < width and 0 <= top_y + b < height else wall
-            for a, b in view_offsets(size, (env.agent_dir + 1) % 4)]
+    gather = view_cells(size, (env.agent_dir + 1) % 4, top_x, top_y, grid.width, grid.height)
+    view = list(gather([*grid.grid, minigrid_wall()]))  # outside the grid, a wall as MiniGrid's slice gives
     agent = (size // 2) * size + size - 1
     if env.see_through_walls:
         seen = [True] * len(view)
     else:  # Grid.process_vis: visibility spreads sideways and forward from the agent, row by row, past cells one sees behind
+        clear = [cell is None or cell.see_behind() for cell in view]
         seen = [False] * len(view)
         seen[agent] = True
         for j in range(size - 1, -1, -1):
             for step, order in ((size, range(size - 1)), (-size, range(size - 1, 0, -1))):
                 for i in order:
                     k = i * size + j
-                    if seen[k] and (view[k] is None or view[k].see_behind()):
+                    if seen[k] and clear[k]:
                         seen[k + step] = True
                         if j > 0:
                             seen[k + step - 1] = seen[k - 1] = True
     view[agent] = env.carrying  # the agent sees what it carries in its own cell
     codes = [(EMPTY_CODE if cell is None else cell.encode()) if visible else UNSEEN_CODE for cell, visible in zip(view, seen)]
-    return {"image": np.array(codes, np.uint8).reshape(size, size, 3), "direction": env.agent_dir, "mission": env.mission}
+    image = np.frombuffer(bytearray(itertools.chain.from_iterable(codes)), np.uint8).reshape(size, size, 3)
+    return {"image": image, "direction": env.agent_dir, "mission": env.mission}
 
 
 EMPTY_CODE, UNSEEN_CODE = (1, 0, 0), (0, 0, 0)  # MiniGrid's encoding of an empty cell (OBJECT_TO_IDX["empty"]) and an unseen one
 
 
 @functools.cache
-def view_offsets(size: int, turns: int) -> list:
-    """Where each cell k = i * size + j of the view lies in the unrotated sub-grid: (a, b), from MiniGrid's sub-grid
-    rotated left `turns` times (a rotation takes (a, b) to (b, size - 1 - a))."""
-    offsets = []
+def minigrid_wall():
+    from minigrid.core.world_object import Wall
+
+    return Wall()
+
+
+@functools.cache
+def view_cells(size: int, turns: int, top_x: int, top_y: int, width: int, height: int):
+    """A getter of the view's cells, k = i * size + j, from a grid's cell list with a wall appended (its index past the cells),
+    for MiniGrid's sub-grid at (top_x, top_y) rotated left `turns` times (a rotation takes (a, b) to (b, size - 1 - a))."""
+    indices = []
     for i in range(size):
         for j in range(size):
             a, b = i, j
             for _ in range(turns):  # undo one left rotation
                 a, b = size - 1 - b, a
-            offsets.append((a, b))
-    return offsets
+            x, y = top_x + a, top_y + b
+            indices.append(y * width + x if 0 <= x < width and 0 <= y < height else width * height)
+    return operator.itemgetter(*indices)
 
 
 def make_flat_minigrid(task: str, **kwargs) -> gym.Env:
