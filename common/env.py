@@ -97,8 +97,19 @@ def make_flat_minigrid(task: str, **kwargs) -> gym.Env:
     except ImportError:
         raise UserError(f"MiniGridFlat-{task} needs MiniGrid: pip install -e .[minigrid]") from None
     env = gym.make(f"MiniGrid-{task}", **kwargs)
-    env.unwrapped.gen_obs = lambda: minigrid_view(env.unwrapped)  # the env's own step and reset call it
+    env.unwrapped.gen_obs = MiniGridView(env.unwrapped)  # the env's own step and reset call it
     return FlatMiniGrid(env)
+
+
+class MiniGridView:
+    """A MiniGrid env's gen_obs: minigrid_view of that env. An object, not a closure, so that a copy or a pickle of the env
+    carries one of its own."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __call__(self) -> dict:
+        return minigrid_view(self.env)
 
 
 for _task in MINIGRID_TASKS:

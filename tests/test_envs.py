@@ -1,6 +1,8 @@
 """The envs of the extras: MiniGrid as flat vectors (MiniGridFlat-*), MuJoCo; each refused in one line when its extra is missing."""
 
+import copy
 import os
+import pickle
 
 import numpy as np
 import pytest
@@ -44,9 +46,10 @@ def test_a_minigrid_observation_is_its_view_then_its_direction_and_the_reward_is
 def test_the_flat_minigrid_view_is_minigrids_own_gen_obs_on_every_task():
     pytest.importorskip("minigrid")
     import gymnasium as gym
+    from minigrid.core.world_object import Wall
     from minigrid.minigrid_env import MiniGridEnv
 
-    from common.env import MINIGRID_TASKS
+    from common.env import MINIGRID_TASKS, minigrid_view
 
     rng, seen = np.random.default_rng(0), {"carrying": 0, "open door": 0, "occluded": 0, "outside the grid": 0}
     for task, kwargs in [(task, {}) for task in MINIGRID_TASKS] + [("DoorKey-8x8-v0", dict(see_through_walls=True))]:
@@ -65,6 +68,25 @@ def test_the_flat_minigrid_view_is_minigrids_own_gen_obs_on_every_task():
             if terminated or truncated:
                 env.reset(seed=int(rng.integers(1000)))
     assert min(seen.values()) > 0, seen  # the random walks met every case the view handles
+
+    # a state the small tasks' walks never reach: walls either side of the agent hide its row's outer cells (process_vis' j > 0)
+    env = gym.make("MiniGrid-Empty-16x16-v0").unwrapped
+    env.reset(seed=0)
+    env.see_through_walls, env.agent_pos, env.agent_dir = False, (8, 8), 3
+    env.grid.set(7, 8, Wall())
+    env.grid.set(9, 8, Wall())
+    assert np.array_equal(minigrid_view(env)["image"], MiniGridEnv.gen_obs(env)["image"])
+    assert list(minigrid_view(env)["image"][:, 6, 0]) == [0, 0, 2, 1, 2, 0, 0]  # unseen, wall, the agent's cell, wall, unseen
+
+    # a copy of an env sees its own grid, and an env pickles
+    flat = gym.make("MiniGridFlat-DoorKey-8x8-v0")
+    flat.reset(seed=0)
+    twin = copy.deepcopy(flat)
+    for action in (1, 1, 2, 2, 0):
+        twin.step(action)
+    assert np.array_equal(twin.unwrapped.gen_obs()["image"], MiniGridEnv.gen_obs(twin.unwrapped)["image"])
+    assert not np.array_equal(twin.unwrapped.gen_obs()["image"], flat.unwrapped.gen_obs()["image"])
+    assert np.array_equal(pickle.loads(pickle.dumps(flat)).unwrapped.gen_obs()["image"], flat.unwrapped.gen_obs()["image"])
 
 
 @pytest.mark.parametrize("script, env_id, module, extra", [
