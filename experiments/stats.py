@@ -53,12 +53,23 @@ def _exact_p(x: tuple, y: tuple) -> float:
         return float("nan")
     if len(set(x + y)) == 1:  # every run alike: nothing to order
         return 1.0
-    return float(stats.mannwhitneyu(x, y, alternative="two-sided", method=stats.PermutationMethod(n_resamples=np.inf)).pvalue)
+    # The rank sum of x over every split of the pooled runs, counted by dynamic programming over the runs (midranks doubled to
+    # integers), not enumerated: 20 runs against 20 are C(40, 20) = 1.4e11 splits. counts[k, s]: the k-run subsets so far
+    # whose doubled rank sum is s. The same p as scipy's permutation method over every split (a test holds them equal).
+    doubled = np.rint(2 * stats.rankdata(np.concatenate([x, y]))).astype(int)
+    n, total = len(x), int(doubled.sum())
+    counts = np.zeros((n + 1, total + 1))
+    counts[0, 0] = 1.0
+    for rank in doubled:
+        counts[1:, rank:] += counts[:-1, :total + 1 - rank].copy()
+    splits, observed = counts[n], int(doubled[:n].sum())
+    # two-sided as scipy's: twice the smaller one-sided p (U and the rank sum of x order the splits alike)
+    return float(min(1.0, 2 * min(splits[:observed + 1].sum(), splits[observed:].sum()) / splits.sum()))
 
 
 def mann_whitney_p(x, y) -> float:
-    """Two-sided p of the Mann-Whitney U test, exact: U over every split of the pooled runs (ties counted half), through
-    scipy's permutation method with every permutation (its method="exact" is wrong with ties)."""
+    """Two-sided p of the Mann-Whitney U test, exact: U over every split of the pooled runs (ties counted half), as scipy's
+    permutation method with every permutation gives it (its method="exact" is wrong with ties), counted without enumerating."""
     return _exact_p(tuple(sorted(map(float, x))), tuple(sorted(map(float, y))))
 
 

@@ -163,6 +163,20 @@ def test_the_exact_mann_whitney_p_is_the_enumeration_with_ties_too():
     assert stats.smallest_p(10, 10) == pytest.approx(2 / 184756)
 
 
+def test_the_exact_p_is_scipys_over_every_permutation_and_counts_twenty_runs_against_twenty():
+    from scipy import stats as scipy_stats
+
+    rng = np.random.default_rng(1)
+    for trial in range(60):  # small samples, most with ties: the same p as scipy's enumeration, to the last bit
+        x, y = rng.integers(0, 4, rng.integers(2, 7)).astype(float), rng.integers(0, 5, rng.integers(2, 7)).astype(float)
+        if len(set(np.concatenate([x, y]))) > 1:
+            every = scipy_stats.PermutationMethod(n_resamples=np.inf)
+            assert stats.mann_whitney_p(x, y) == scipy_stats.mannwhitneyu(x, y, method=every).pvalue, (x, y)
+    x, y = rng.normal(size=20), rng.normal(size=20) + 1.0  # C(40, 20) splits, beyond enumeration; no ties: scipy's exact p
+    assert stats.mann_whitney_p(x, y) == pytest.approx(scipy_stats.mannwhitneyu(x, y, method="exact").pvalue, rel=1e-9)
+    assert stats.mann_whitney_p(np.arange(20.0) + 20, np.arange(20.0)) == pytest.approx(stats.smallest_p(20, 20), rel=1e-9)
+
+
 def test_holm_by_hand_and_a_family_counts_each_comparison_once():
     assert stats.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     assert stats.holm([0.5, 0.001]) == pytest.approx([0.5, 0.002])
