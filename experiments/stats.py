@@ -61,7 +61,7 @@ def _exact_p(x: tuple, y: tuple) -> float:
     counts = np.zeros((n + 1, total + 1))
     counts[0, 0] = 1.0
     for rank in doubled:
-        counts[1:, rank:] += counts[:-1, :total + 1 - rank].copy()
+        counts[1:, rank:] += counts[:-1, :total + 1 - rank]  # numpy reads overlapping operands as if copied first
     splits, observed = counts[n], int(doubled[:n].sum())
     # two-sided as scipy's: twice the smaller one-sided p (U and the rank sum of x order the splits alike)
     return float(min(1.0, 2 * min(splits[:observed + 1].sum(), splits[observed:].sum()) / splits.sum()))

@@ -62,7 +62,8 @@ def test_the_flat_minigrid_view_is_minigrids_own_gen_obs_on_every_task():
             seen["carrying"] += env.carrying is not None
             seen["open door"] += bool(((theirs["image"][..., 0] == 4) & (theirs["image"][..., 2] == 0)).any())
             seen["occluded"] += bool((theirs["image"][..., 0] == 0).any())
-            seen["outside the grid"] += not (0 <= env.get_view_exts()[0] and env.get_view_exts()[2] <= env.width)
+            top_x, _, bottom_x, _ = env.get_view_exts()
+            seen["outside the grid"] += not (0 <= top_x and bottom_x <= env.width)
             action = int(rng.choice(7, p=[0.2, 0.2, 0.35, 0.15, 0.02, 0.08, 0.0]))  # forward and pick-up more often than random
             _, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
