@@ -110,9 +110,14 @@ def header(ctx: Context, title: str) -> list:
     planned, cells = Counter((run.cell.task.name, run.cell.key) for run in ctx.runs), {}
     for run in missing:
         cells.setdefault((run.cell.task.name, run.cell.key), []).append(run)
-    for (task, key), runs in cells.items():  # a cell none of whose runs has finished in one line, else each missing run
-        lines += [f"- **not yet run** {task} {key}, all {len(runs)} seeds"] if len(runs) == planned[(task, key)] and len(runs) > 1 \
-            else [f"- **missing run** {run.name}" for run in runs]
+    for (task, key), runs in cells.items():  # one line a cell: none of its runs finished, some, or one missing (by its name)
+        if len(runs) == 1:
+            lines.append(f"- **missing run** {runs[0].name}")
+        elif len(runs) == planned[(task, key)]:
+            lines.append(f"- **not yet run** {task} {key}, all {len(runs)} seeds")
+        else:
+            lines.append(f"- **missing runs** {task} {key}, {len(runs)} of its {planned[(task, key)]} seeds: "
+                         + ", ".join(str(run.seed) for run in sorted(runs, key=lambda run: run.seed)))
     return lines
 
 

@@ -404,7 +404,8 @@ def test_a_report_rewritten_from_its_archive_alone_is_the_same_and_never_replace
     assert fewer.returncode == 2 and "1 of this grid's runs are missing" in fewer.stderr, fewer.stderr
     assert (out / "report.md").read_text() == report
     assert run_script("reproduce.py", *more, "--overwrite").returncode == 0
-    assert "**missing run** LunarLander-v3__prm__2k__seed3" in (out / "report.md").read_text()
+    assert "**missing runs** LunarLander-v3 prm__2k, 2 of its 3 seeds: 2, 3" in (out / "report.md").read_text()
+    assert "**missing run** LunarLander-v3__ppo__2k__seed3" in (out / "report.md").read_text()
     assert "**unfinished**: 3 of the grid's 6 runs are not here" in (out / "report.md").read_text()
 
 
