@@ -203,7 +203,7 @@ class SameStepEnvs:
         rewards, terminated, truncated = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, bool)
         last_obs, episodes = {}, []
         for i, env in enumerate(self.envs):
-            action = np.clip(actions[i], self.low, self.high) if self.continuous else int(actions[i])
+            action = clip(actions[i], self.low, self.high) if self.continuous else int(actions[i])
             obs, reward, terminated[i], truncated[i], _ = env.step(action)
             self.returns[i] += reward
             self.lengths[i] += 1
@@ -232,6 +232,12 @@ class SameStepEnvs:
             env.close()
 
 
+def clip(values: np.ndarray, low, high) -> np.ndarray:
+    """np.clip(values, low, high) for low <= high, the same values (NaN kept), without np.clip's dispatch: a few us less a call,
+    and actions and observations are clipped every env step."""
+    return np.minimum(np.maximum(values, low), high)
+
+
 class RunningMeanStd:
     """Mean and variance of a stream of batches (the parallel algorithm), starting from mean 0, variance 1 and a count of
     1e-4, as Gymnasium's and CleanRL's normalisation wrappers keep them; float64."""
@@ -240,7 +246,10 @@ class RunningMeanStd:
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
 
     def update(self, batch: np.ndarray):
-        mean, var, n = batch.mean(0), batch.var(0), len(batch)
+        if len(batch) == 1:  # a seed's one env, every step: numpy's mean of one row is that row and its variance 0, exactly
+            mean, var, n = batch[0], 0.0, 1
+        else:
+            mean, var, n = batch.mean(0), batch.var(0), len(batch)
         delta, total = mean - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + var * n + np.square(delta) * self.count * n / total) / total
@@ -262,7 +271,7 @@ class NormalizeObservation:
         return getattr(self.envs, name)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - self.rms.mean) / np.sqrt(self.rms.var + self.epsilon), -self.clip, self.clip).astype(np.float32)
+        return clip((obs - self.rms.mean) / np.sqrt(self.rms.var + self.epsilon), -self.clip, self.clip).astype(np.float32)
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         raw = self.envs.reset(seed)

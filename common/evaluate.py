@@ -17,7 +17,7 @@ import torch
 import tyro
 
 from common.checkpoint import check_network_meta, load_checkpoint, load_weights, save_checkpoint
-from common.env import make_env
+from common.env import clip, make_env
 from common.cli import SEED_MAX, UserError, check_flags, parse_args, raise_if_stopped, run_command
 from common.networks import mlp
 from common.metrics import EVAL_WINDOW
@@ -48,7 +48,7 @@ def evaluate_policy(greedy_action, env_id: str, episodes: int = 100, seed: int =
             with torch.no_grad():
                 action = greedy_action(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
             space = env.action_space
-            obs, reward, terminated, truncated, _ = env.step(np.clip(action, space.low, space.high) if box else action)
+            obs, reward, terminated, truncated, _ = env.step(clip(action, space.low, space.high) if box else action)
             total += float(reward)
             length += 1
             done = terminated or truncated
@@ -71,7 +71,7 @@ def run_episodes(envs: list, seeds, act):
         index = np.flatnonzero(running)
         actions = act(obs[index], lengths[index], index)
         for i, action in zip(index, actions):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(np.clip(action, space.low, space.high) if box else int(action))
+            obs[i], reward, terminated, truncated, _ = envs[i].step(clip(action, space.low, space.high) if box else int(action))
             returns[i] += float(reward)
             lengths[i] += 1
             running[i] = not (terminated or truncated)

@@ -36,6 +36,37 @@ def test_observation_normalisation_is_gymnasiums_per_env_wrapper_then_a_clip_at_
     assert envs.raw_obs.shape == (1, 4) and not np.allclose(envs.raw_obs, envs.normalize(envs.raw_obs))
 
 
+def test_a_one_row_update_and_the_clip_are_numpys_mean_var_and_clip_to_the_bit():
+    """RunningMeanStd skips numpy's mean and var for one row (a seed's one env, each step), and observations and actions are
+    clipped by max and min: the statistics, observations and actions are those numpy's own mean, var and clip give, bit for
+    bit, so runs are unchanged."""
+    from common.env import RunningMeanStd, clip
+
+    def numpy_update(rms, batch):  # the general update, numpy's mean and var of the batch (the code before the one-row path)
+        mean, var, n = batch.mean(0), batch.var(0), len(batch)
+        delta, total = mean - rms.mean, rms.count + n
+        rms.mean, rms.var = rms.mean + delta * n / total, (rms.var * rms.count + var * n + np.square(delta) * rms.count * n / total) / total
+        rms.count = total
+
+    rng = np.random.default_rng(0)
+    for shape, dtype in (((5,), np.float32), ((5,), np.float64), ((), np.float64)):  # observations of either dtype; a reward sum
+        ours, reference = RunningMeanStd(shape), RunningMeanStd(shape)
+        for t in range(300):
+            batch = (rng.standard_normal((1 if t % 7 else 3, *shape)) * 30 + 5).astype(dtype)
+            ours.update(batch)
+            numpy_update(reference, batch)
+            assert np.array_equal(ours.mean, reference.mean) and np.array_equal(ours.var, reference.var) and ours.count == reference.count
+    envs = NormalizeObservation(SameStepEnvs("CartPole-v1", 1))
+    envs.rms.mean, envs.rms.var = rng.standard_normal(4), rng.uniform(1e-3, 2, 4)
+    obs = np.concatenate([rng.standard_normal((500, 4)) * 3, [[np.inf, -np.inf, np.nan, 0.0]]]).astype(np.float32)
+    clipped = np.clip((obs - envs.rms.mean) / np.sqrt(envs.rms.var + envs.epsilon), -10, 10).astype(np.float32)
+    assert np.abs(clipped[:-1]).max() == 10 and np.array_equal(envs.normalize(obs), clipped, equal_nan=True)
+    low, high = np.array([-1.0, -0.4, 0.0], np.float32), np.array([1.0, 2.0, 0.0], np.float32)  # an action box, one side flat
+    actions = np.concatenate([rng.standard_normal((500, 3)) * 2, [[np.nan, np.inf, -np.inf]]]).astype(np.float32)
+    ours = [clip(action, low, high) for action in actions]  # as the envs and the evaluations clip each action
+    assert all(a.dtype == np.float32 and np.array_equal(a, np.clip(b, low, high), equal_nan=True) for a, b in zip(ours, actions))
+
+
 def test_reward_normalisation_is_gymnasiums_wrapper_then_a_clip_at_10():
     """The same actions through the plain env (raw rewards, replayed through ours) and through gymnasium's wrapper."""
     actions = np.random.default_rng(0).uniform(-1, 1, (400, 1)).astype(np.float32)
