@@ -233,8 +233,8 @@ class SameStepEnvs:
 
 
 def clip(values: np.ndarray, low, high) -> np.ndarray:
-    """np.clip(values, low, high) for low <= high, the same values (NaN kept), without np.clip's dispatch: a few us less a call,
-    and actions and observations are clipped every env step."""
+    """np.clip(values, low, high) for low <= high, the same values (NaN kept; a zero bound may differ in a zero's sign), without
+    np.clip's dispatch: a few us less a call, and actions and observations are clipped every env step."""
     return np.minimum(np.maximum(values, low), high)
 
 
@@ -246,8 +246,9 @@ class RunningMeanStd:
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
 
     def update(self, batch: np.ndarray):
-        if len(batch) == 1:  # a seed's one env, every step: numpy's mean of one row is that row and its variance 0, exactly
-            mean, var, n = batch[0], 0.0, 1
+        if len(batch) == 1:  # a seed's one env, every step: numpy's mean of one row is the row, its var (row - row)^2, exactly
+            mean, n = batch[0], 1
+            var = np.square(mean - mean)  # 0, or NaN where the row is inf or NaN, as numpy's var gives
         else:
             mean, var, n = batch.mean(0), batch.var(0), len(batch)
         delta, total = mean - self.mean, self.count + n

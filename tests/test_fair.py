@@ -48,14 +48,22 @@ def test_a_one_row_update_and_the_clip_are_numpys_mean_var_and_clip_to_the_bit()
         rms.mean, rms.var = rms.mean + delta * n / total, (rms.var * rms.count + var * n + np.square(delta) * rms.count * n / total) / total
         rms.count = total
 
+    def same(a, b):  # value, sign of zero, NaN and dtype alike
+        return type(a) is type(b) and np.asarray(a).dtype == np.asarray(b).dtype and np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
     rng = np.random.default_rng(0)
-    for shape, dtype in (((5,), np.float32), ((5,), np.float64), ((), np.float64)):  # observations of either dtype; a reward sum
+    for shape, dtype, bad in (((5,), np.float32, None), ((5,), np.float64, None), ((), np.float64, None),  # either dtype; a reward sum
+                              ((5,), np.float32, [np.inf, -np.inf, np.nan, -0.0, 1.0]), ((), np.float64, [np.inf])):  # non-finite rows
         ours, reference = RunningMeanStd(shape), RunningMeanStd(shape)
         for t in range(300):
             batch = (rng.standard_normal((1 if t % 7 else 3, *shape)) * 30 + 5).astype(dtype)
-            ours.update(batch)
-            numpy_update(reference, batch)
-            assert np.array_equal(ours.mean, reference.mean) and np.array_equal(ours.var, reference.var) and ours.count == reference.count
+            if bad is not None and t == 200:
+                batch = np.array([bad[0] if shape == () else bad], dtype)
+            with np.errstate(invalid="ignore"):  # inf - inf, as the scripts' run_command lets it be
+                ours.update(batch)
+                numpy_update(reference, batch)
+            assert same(ours.mean, reference.mean) and same(ours.var, reference.var) and ours.count == reference.count, t
+        assert bad is None or np.isnan(ours.var).any()  # the non-finite row reached the statistics
     envs = NormalizeObservation(SameStepEnvs("CartPole-v1", 1))
     envs.rms.mean, envs.rms.var = rng.standard_normal(4), rng.uniform(1e-3, 2, 4)
     obs = np.concatenate([rng.standard_normal((500, 4)) * 3, [[np.inf, -np.inf, np.nan, 0.0]]]).astype(np.float32)
