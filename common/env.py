@@ -246,9 +246,9 @@ class RunningMeanStd:
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
 
     def update(self, batch: np.ndarray):
-        if len(batch) == 1:  # a seed's one env, every step: numpy's mean of one row is the row, its var (row - row)^2, exactly
+        if len(batch) == 1:  # a seed's one env, every step: numpy's mean and var of one row, exactly, without their dispatch
             mean, n = batch[0], 1
-            var = np.square(mean - mean)  # 0, or NaN where the row is inf or NaN, as numpy's var gives
+            var = np.square(mean - mean)  # 0, or NaN where the row is inf or NaN
         else:
             mean, var, n = batch.mean(0), batch.var(0), len(batch)
         delta, total = mean - self.mean, self.count + n

@@ -117,7 +117,7 @@ def header(ctx: Context, title: str) -> list:
             lines.append(f"- **not yet run** {task} {key}, all {len(runs)} seeds")
         else:
             lines.append(f"- **missing runs** {task} {key}, {len(runs)} of its {planned[(task, key)]} seeds: "
-                         + ", ".join(str(run.seed) for run in sorted(runs, key=lambda run: run.seed)))
+                         + ", ".join(str(seed) for seed in sorted(run.seed for run in runs)))
     return lines
 
 
