@@ -69,6 +69,8 @@ def shrunk(command: str, scratch: str):
     elif script == "reproduce.py":
         extra = ["--seeds", "1", "--confirmation-seeds", "2", "--total-timesteps", "256", "--matched-budget-steps", "512",
                  "--bootstrap-resamples", "100", "--runs-dir", runs, "--out-dir", out]
+        if "--methods" not in argv:  # two methods end to end (CI's time): every cell's flags pass its script's check in test_reproduce.py
+            extra += ["--methods", "ppo", "prm"]
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1", "--out", os.path.join(scratch, "speed.md")]
         extra += ["--pack-sizes", "1", "2"] if "seeds" in argv else []

@@ -63,6 +63,28 @@ def test_every_suite_plans_each_cell_once_and_each_run_once(suite):
             assert os.path.exists(os.path.join(suites.ROOT, run.cell.teacher_file))
 
 
+@pytest.mark.parametrize("suite", list(suites.SUITE_TASKS))
+def test_every_cell_a_suite_runs_passes_its_scripts_own_flag_check(suite, monkeypatch, capsys):
+    """Each cell's command (the committed studies' tuned flags included) parses and passes its script's check_args, in this
+    process and without running: so README's suite commands can run only some of their methods end to end (CI's time)."""
+    import importlib
+
+    from common import cli
+
+    args = suites.resolve_suite(reproduce.Args(suite=suite))
+    args.tuned = studies.load_tuned(args) if suite == "tuning" else {}
+    monkeypatch.chdir(suites.ROOT)
+    refused = []
+    for cell in suites.plan_cells(args):
+        script, *argv = cell.command(suites.cell_seeds(cell, args.seeds)[0])
+        module = importlib.import_module(script[:-3].replace("/", "."))
+        try:
+            module.check_args(cli.parse_args(module.Args, argv))
+        except (SystemExit, UserError) as e:
+            refused.append(f"{cell.task.name} {cell.key}: {e} {capsys.readouterr().err.strip()}")
+    assert not refused, "\n".join(refused)
+
+
 def test_a_cell_two_suites_share_is_one_set_of_runs_with_one_command():
     commands = {}
     for suite in suites.SUITE_TASKS:
@@ -441,6 +463,8 @@ def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch
         for module in (suites, studies):
             mp.setattr(module, "ALPHAS", (1.0, 3.0))
             mp.setattr(module, "WEAK_ALPHAS", (1.0, 3.0))
+    command = suites.Cell.command  # rollouts of 256 steps, 2 evaluation episodes (CI's time): the cells' own flags pass their check above
+    mp.setattr(suites.Cell, "command", lambda cell, seed: [*command(cell, seed), "--num-steps", "256", "--eval-episodes", "2"])
     rows = reproduce.main(args)
     report = (tmp_path / "out" / "report.md").read_text()
     assert "missing run" not in report and len(rows) == len(suites.plan_runs(suites.resolve_suite(args)))
