@@ -69,8 +69,8 @@ def shrunk(command: str, scratch: str):
     elif script == "reproduce.py":
         extra = ["--seeds", "1", "--confirmation-seeds", "2", "--total-timesteps", "256", "--matched-budget-steps", "512",
                  "--bootstrap-resamples", "100", "--runs-dir", runs, "--out-dir", out]
-        if "--methods" not in argv:  # two methods end to end (CI's time): every cell's flags pass its script's check in test_reproduce.py
-            extra += ["--methods", "ppo", "prm"]
+        if "--methods" not in argv and "--report-only" not in argv:  # CI's time: PPO, PRM and a guide that acts (its † rows, a
+            extra += ["--methods", "ppo", "prm", "jsrl"]  # tuned integer) end to end; every cell's flags are checked in test_reproduce.py
     elif script == "benchmarks/speed.py":
         extra = ["--total-timesteps", "1000", "--repeats", "1", "--out", os.path.join(scratch, "speed.md")]
         extra += ["--pack-sizes", "1", "2"] if "seeds" in argv else []

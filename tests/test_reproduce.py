@@ -444,6 +444,17 @@ def test_a_failed_run_is_reported_and_does_not_stop_the_others(tmp_path, monkeyp
     assert "--num-steps must be > 0" in (tmp_path / "runs" / "LunarLander-v3__broken__2k__seed1" / "log.txt").read_text()
 
 
+def with_flags(command: list, values: dict) -> list:
+    """The command with each flag's value replaced (the report reads a run's flags from its command), or the flag appended."""
+    command = list(command)
+    for flag, value in values.items():
+        if flag in command:
+            command[command.index(flag) + 1] = value
+        else:
+            command += [flag, value]
+    return command
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("suite", TINY_SUITES)
 def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch):
@@ -464,7 +475,7 @@ def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch
             mp.setattr(module, "ALPHAS", (1.0, 3.0))
             mp.setattr(module, "WEAK_ALPHAS", (1.0, 3.0))
     command = suites.Cell.command  # rollouts of 256 steps, 2 evaluation episodes (CI's time): the cells' own flags pass their check above
-    mp.setattr(suites.Cell, "command", lambda cell, seed: [*command(cell, seed), "--num-steps", "256", "--eval-episodes", "2"])
+    mp.setattr(suites.Cell, "command", lambda cell, seed: with_flags(command(cell, seed), {"--num-steps": "256", "--eval-episodes": "2"}))
     rows = reproduce.main(args)
     report = (tmp_path / "out" / "report.md").read_text()
     assert "missing run" not in report and len(rows) == len(suites.plan_runs(suites.resolve_suite(args)))
@@ -477,6 +488,7 @@ def test_a_tiny_suite_runs_and_writes_every_section(tmp_path, suite, monkeypatch
                 "controls": ["### MountainCar-v0", "PRM against PBRS x 2: alpha delta", "The teacher's Bellman residual"]}[suite]
     for text in expected:
         assert text in report, text
+    assert "2 episodes a mode every evaluation" in report
     assert "Holm" in report and "the smallest p 2 runs against 2 can give is 0.333" in report
     mp.undo()
     if suite == "continuous":
