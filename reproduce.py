@@ -67,9 +67,9 @@ class Args:
     default: the suite's"""
     seeds: tuple[int, ...] = SEEDS
     """seeds of every cell (the paper's five and five fixed others)"""
-    confirmation_seeds: tuple[int, ...] = ()
-    """tuning suite: every default and tuned cell runs at these seeds too, which neither the studies nor --seeds use; the ones
-    chosen for it are experiments/suites.py's CONFIRMATION_SEEDS (21..30), not yet the committed grid's"""
+    confirmation_seeds: tuple[int, ...] | None = None
+    """tuning suite: every default and tuned cell runs at these seeds too, which neither the studies nor --seeds use; default
+    experiments/suites.py's CONFIRMATION_SEEDS (21..30), chosen once (other suites: none)"""
     total_timesteps: int | None = None
     """the student's environment steps a run; default the suite's (200k; mujoco 300k)"""
     alpha: float = 1.0

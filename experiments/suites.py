@@ -108,7 +108,7 @@ SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYE
 SUITE_METHODS = {"paper": DEFAULT_METHODS, "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
-                 "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl"),
+                 "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl", "bc", "jsrl-random", "sb3-ppo"),
                  "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"), "mujoco": ("ppo", "prm", "pbrs", "hurl")}
 SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
@@ -290,6 +290,8 @@ def resolve_suite(args):
         args.runs_dir = "runs/reproduce"
     if args.out_dir is None:
         args.out_dir = SUITE_OUT[args.suite]
+    if getattr(args, "confirmation_seeds", ()) is None:
+        args.confirmation_seeds = CONFIRMATION_SEEDS if args.suite == "tuning" else ()
     return args
 
 

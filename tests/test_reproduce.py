@@ -40,7 +40,8 @@ def test_the_tuning_suite_scores_every_default_and_tuned_cell_again_at_its_confi
     for cell in cells:
         assert suites.cell_seeds(cell, args.seeds) == list(suites.SEEDS) + list(suites.CONFIRMATION_SEEDS)
     assert not set(suites.CONFIRMATION_SEEDS) & (set(suites.SEEDS) | set(suites.TUNING_SEEDS))
-    assert "confirmation_seeds" in grid_of(args) and "confirmation_seeds" not in grid_of(suite_args("tuning"))
+    assert suite_args("tuning").confirmation_seeds == suites.CONFIRMATION_SEEDS and suite_args("paper").confirmation_seeds == ()
+    assert "confirmation_seeds" in grid_of(args) and "confirmation_seeds" not in grid_of(suite_args("tuning", confirmation_seeds=()))
     code, err = run_in_process(reproduce, ["--suite", "tuning", "--report-only", "--confirmation-seeds", "1", "21"], capsys)
     assert code == 2 and "--confirmation-seeds must be distinct and apart from --seeds" in err, err
 
@@ -53,7 +54,8 @@ def test_every_suite_plans_each_cell_once_and_each_run_once(suite):
     for cell in cells:  # every cell at every seed but the teacher study's side rungs and the continuous sweep, at the paper's five
         side = suite == "teacher" and any(f"_step{rung}.pt" in str(cell.teacher) for rung in (10_000, 300_000))
         side |= suite == "continuous" and cell not in suites.base_cells(args)
-        assert suites.cell_seeds(cell, suites.SEEDS) == list(suites.PAPER_SEEDS if side else suites.SEEDS), cell.key
+        confirm = list(suites.CONFIRMATION_SEEDS) if suite == "tuning" else []  # and the tuning suite's confirmation seeds
+        assert suites.cell_seeds(cell, suites.SEEDS) == list(suites.PAPER_SEEDS if side else suites.SEEDS) + confirm, cell.key
     for run in runs:
         assert f"--seed {run.seed} " in " ".join(run.command) and run.name.endswith(f"__seed{run.seed}")
         assert f"--env-id {run.cell.task.env_id}" in " ".join(run.command)

@@ -48,7 +48,8 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
             "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
             "qdagger": {"kick-coef": 3.0, "teacher-temperature": 0.1},
             "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7, "guide-steps": 50, "jsrl-eval-episodes": 3},
-            "hurl": {"hurl-lambda0": 0.8, "hurl-schedule-fraction": 2.0}}
+            "hurl": {"hurl-lambda0": 0.8, "hurl-schedule-fraction": 2.0}, "bc": {"bc-episodes": 7, "bc-epochs": 30, "bc-lr": 2e-3},
+            "jsrl-random": {"guide-steps": 150}}
     plan = {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}
     for method, params in best.items():
         (tmp_path / f"{method}.json").write_text(json.dumps({"best": {"params": params, "value": 1.0}, "trials": [{"params": params}],
@@ -57,9 +58,10 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
     args = cli.parse_args(reproduce.Args, ["--suite", "tuning", "--out-dir", str(tmp_path), "--report-only"])
     reproduce.check_args(args)
     cells = suites.plan_cells(args)
-    assert set(best) == set(suites.SUITE_METHODS["tuning"]) and len(cells) == 2 * len(best)
-    assert [c.key for c in cells[:len(best)]] == list(suites.SUITE_METHODS["tuning"])  # the defaults: the paper suite's runs
-    tuned = dict(zip(suites.SUITE_METHODS["tuning"], cells[len(best):]))
+    methods = suites.SUITE_METHODS["tuning"]  # SB3's PPO, a peer with no space, at its defaults only
+    assert set(best) == set(methods) - {"sb3-ppo"} and len(cells) == len(methods) + len(best)
+    assert [c.key for c in cells[:len(methods)]] == list(methods)  # the defaults: the paper suite's runs
+    tuned = dict(zip([m for m in methods if m in best], cells[len(methods):]))
     for method, cell in tuned.items():
         plan = dict(method=method, env_id="LunarLander-v3", steps=200_000, seeds=[7], extra=[])
         assert cell.command(7) == tune.trial_command(plan, best[method], [7]) and cell.label.endswith(", tuned")
