@@ -406,6 +406,7 @@ def tuning(ctx) -> list:
                            name + ":tuned:robust": robustness(ctx, tuned, ctx.finals(tuned)),
                            name + ":vs:default": ctx.compare(tuned, default)})
         ctx.values.setdefault("tuning:seeds", ", ".join(map(str, summary["plan"]["seeds"])))
+        ctx.values.setdefault("tuning:confirmation", ", ".join(map(str, ctx.args.confirmation_seeds)) or "none")
         rows.append([METHODS[method].label, space, ctx.values[name + ":trials"], flags, ctx.values[name + ":best"],
                      *(ctx.values[name + k] for k in (":default", ":default20", ":tuned", ":tuned20", ":tuned:sampled", ":vs:default",
                                                        ":default:robust", ":tuned:robust"))])
