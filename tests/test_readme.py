@@ -39,7 +39,8 @@ def shrunk(command: str, scratch: str):
         return None, "the test command itself"
     if "--ray" in argv:
         return None, "needs a Ray cluster (tests/test_reproduce.py starts one)"
-    if ("sb3" in command or "speed.py" in script) and importlib.util.find_spec("stable_baselines3") is None:
+    sb3_suite = script == "reproduce.py" and "tuning" in argv  # the tuning suite runs SB3's PPO beside ours
+    if ("sb3" in command or "speed.py" in script or sb3_suite) and importlib.util.find_spec("stable_baselines3") is None:
         return None, "needs the bench extra (stable-baselines3)"
     if "yours" in command:
         return None, "the fork recipe's own file, which you write"
