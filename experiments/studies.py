@@ -360,7 +360,8 @@ def load_tuned(args) -> dict:
                             f"({', '.join(TUNING_SPACES[method])}): rerun its study, python tune.py --method {method} --out {path}")
         tuned[method] = summary["best"]["params"]
         plan = summary.get("plan", {})
-        budgets[method] = (len(summary["trials"]), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))
+        counted = [t for t in summary["trials"] if t.get("state") != "STOPPED"]  # as tune.py counts: a stopped trial is run again
+        budgets[method] = (len(counted), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))
     if len(set(budgets.values())) > 1:  # the same budget for every method, or the comparison is not fair
         raise UserError("the tuning studies differ in trials, seeds, steps or task: "
                         + "; ".join(f"{m}: {b[0]} trials, seeds {list(b[1])}, {b[2]} steps, {b[3]}" for m, b in budgets.items()))
@@ -398,7 +399,9 @@ def tuning(ctx) -> list:
         space = ", ".join(f"{flag} {kind} [{low:g}, {high:g}]" for flag, (kind, low, high) in TUNING_SPACES[method].items())
         flags = ", ".join(f"{flag} {value:.3g}" if isinstance(value, float) else f"{flag} {value}"
                           for flag, value in summary["best"]["params"].items())
-        ctx.values.update({name + ":trials": f"{len(states)} ({states.count('COMPLETE')} complete, {states.count('PRUNED')} pruned)",
+        stopped = f"; {states.count('STOPPED')} stopped by a session's end and run again" if "STOPPED" in states else ""
+        ctx.values.update({name + ":trials": f"{len(states) - states.count('STOPPED')} ({states.count('COMPLETE')} complete, "
+                                             f"{states.count('PRUNED')} pruned{stopped})",
                            name + ":flags": flags, name + ":best": f"{summary['best']['value']:.1f}",
                            name + ":tuned": fmt_mean_std(ctx.finals(tuned, seeds=scoring)),
                            name + ":tuned20": fmt_mean_std(ctx.finals(tuned)),

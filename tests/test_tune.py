@@ -76,6 +76,10 @@ def test_the_tuning_suite_runs_each_best_trial_as_tune_ran_it_beside_the_default
                                                     "plan": plan}))
     with pytest.raises(cli.UserError, match="differ in trials, seeds, steps or task: ppo: 1 trials.*jsrl: 2 trials"):
         studies.load_tuned(args)
+    stopped = {"params": best["jsrl"], "state": "STOPPED"}  # a trial a session's end stopped is run again: it is not counted
+    (tmp_path / "jsrl.json").write_text(json.dumps({"best": {"params": best["jsrl"]}, "trials": [stopped, {"params": best["jsrl"]}],
+                                                    "plan": {"seeds": [11, 12], "steps": 200_000, "env_id": "LunarLander-v3"}}))
+    assert studies.load_tuned(args)["jsrl"] == best["jsrl"]
     os.remove(tmp_path / "jsrl.json")
     with pytest.raises(cli.UserError, match="jsrl.json is missing: python tune.py --method jsrl"):
         studies.load_tuned(args)
