@@ -340,6 +340,9 @@ def residual(ctx) -> list:
 # ---------------------------------------------------------------- tuned against default
 
 
+FINISHED = ("COMPLETE", "PRUNED", "FAIL")  # the trial states tune.py counts towards --n-trials (a STOPPED one is replaced)
+
+
 def load_tuned(args) -> dict:
     """Each method's best trial from its tune.py summary in the report's folder: method -> {flag: value}."""
     from common.cli import UserError
@@ -360,7 +363,7 @@ def load_tuned(args) -> dict:
                             f"({', '.join(TUNING_SPACES[method])}): rerun its study, python tune.py --method {method} --out {path}")
         tuned[method] = summary["best"]["params"]
         plan = summary.get("plan", {})
-        counted = [t for t in summary["trials"] if t.get("state") != "STOPPED"]  # as tune.py counts: a stopped trial is run again
+        counted = [t for t in summary["trials"] if t.get("state", "COMPLETE") in FINISHED]  # tune.py's count: a stopped trial is replaced
         budgets[method] = (len(counted), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))
     if len(set(budgets.values())) > 1:  # the same budget for every method, or the comparison is not fair
         raise UserError("the tuning studies differ in trials, seeds, steps or task: "
@@ -399,9 +402,10 @@ def tuning(ctx) -> list:
         space = ", ".join(f"{flag} {kind} [{low:g}, {high:g}]" for flag, (kind, low, high) in TUNING_SPACES[method].items())
         flags = ", ".join(f"{flag} {value:.3g}" if isinstance(value, float) else f"{flag} {value}"
                           for flag, value in summary["best"]["params"].items())
-        stopped = f"; {states.count('STOPPED')} stopped by a session's end and run again" if "STOPPED" in states else ""
-        ctx.values.update({name + ":trials": f"{len(states) - states.count('STOPPED')} ({states.count('COMPLETE')} complete, "
-                                             f"{states.count('PRUNED')} pruned{stopped})",
+        stopped = f"; {states.count('STOPPED')} stopped by a session's end, replaced by new trials" if "STOPPED" in states else ""
+        words = {"COMPLETE": "complete", "PRUNED": "pruned", "FAIL": "failed"}
+        counts = ", ".join(f"{states.count(state)} {words[state]}" for state in FINISHED if state != "FAIL" or state in states)
+        ctx.values.update({name + ":trials": f"{sum(states.count(state) for state in FINISHED)} ({counts}{stopped})",
                            name + ":flags": flags, name + ":best": f"{summary['best']['value']:.1f}",
                            name + ":tuned": fmt_mean_std(ctx.finals(tuned, seeds=scoring)),
                            name + ":tuned20": fmt_mean_std(ctx.finals(tuned)),
