@@ -70,7 +70,8 @@ def eval_episodes(runs: list) -> int:
 def header(ctx: Context, title: str) -> list:
     """A report's opening: what made it, when, from what, the grid, how long, on what, what its statistics are; then every run
     that is missing."""
-    n = ctx.seeds
+    seeds = list(dict.fromkeys(seed for cell in ctx.cells for seed in cell_seeds(cell, ctx.args.seeds)))  # confirmation seeds too
+    n = max((len(cell_seeds(cell, ctx.args.seeds)) for cell in ctx.cells), default=ctx.seeds)
     versions = sorted({r["code_version"] for r in ctx.rows})
     cpus = sorted({r["cpu"] for r in ctx.rows})
     packs = {}
@@ -78,7 +79,7 @@ def header(ctx: Context, title: str) -> list:
         packs[(r["task"], r["cell"], r["seeds_in_process"], r["seconds"])] = r["seconds"]
     lines = [f"# {title}", "", f"- command: `{ctx.made['command']}`",
              f"- date: {datetime.date.today().isoformat()}, code version of this report: `{ctx.made['code_version']}`",
-             f"- grid: {len(ctx.cells)} cells x {n} seeds ({', '.join(map(str, ctx.args.seeds))})"
+             f"- grid: {len(ctx.cells)} cells x {n} seeds ({', '.join(map(str, seeds))})"
              + ("" if len(ctx.runs) == len(ctx.cells) * n else ", or the fewer a cell names (its table gives them)")
              + f": {len(ctx.runs)} runs, {len(ctx.rows)} finished",
              "- wall time: " + (f"{ctx.grid_seconds / 60:.1f} min for the runs this command made, {ctx.args.workers} processes at a time"

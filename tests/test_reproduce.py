@@ -87,6 +87,21 @@ def test_every_cell_a_suite_runs_passes_its_scripts_own_flag_check(suite, monkey
     assert not refused, "\n".join(refused)
 
 
+def test_the_report_header_counts_the_confirmation_seeds_in_its_grid_and_its_smallest_p():
+    from types import SimpleNamespace
+
+    from experiments.report import header
+
+    args = suite_args("tuning", seeds=(1, 2), confirmation_seeds=(21,))
+    cells = suites.plan_cells(args)
+    runs = [cell.run(seed) for cell in cells for seed in suites.cell_seeds(cell, args.seeds)]
+    ctx = SimpleNamespace(seeds=2, cells=cells, runs=runs, rows=[], args=args, family=[], grid_seconds=None,
+                          made={"command": "reproduce.py --suite tuning", "code_version": "x"})
+    text = "\n".join(header(ctx, "title"))
+    assert f"- grid: {len(cells)} cells x 3 seeds (1, 2, 21): {len(runs)} runs, 0 finished" in text
+    assert "bootstrap over the 3 seeds a side" in text and "the smallest p 3 runs against 3 can give is 0.1" in text
+
+
 def test_a_cell_two_suites_share_is_one_set_of_runs_with_one_command():
     commands = {}
     for suite in suites.SUITE_TASKS:
