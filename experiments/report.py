@@ -67,11 +67,16 @@ def eval_episodes(runs: list) -> int:
     return int(command[command.index("--eval-episodes") + 1]) if "--eval-episodes" in command else 0
 
 
+def most_seeds(cells: list, seeds) -> int:
+    """The most seeds a cell runs on (the tuning suite's: its scoring and its confirmation seeds), which its comparisons use."""
+    return max((len(cell_seeds(cell, seeds)) for cell in cells), default=len(seeds))
+
+
 def header(ctx: Context, title: str) -> list:
     """A report's opening: what made it, when, from what, the grid, how long, on what, what its statistics are; then every run
     that is missing."""
     seeds = list(dict.fromkeys(seed for cell in ctx.cells for seed in cell_seeds(cell, ctx.args.seeds)))  # confirmation seeds too
-    n = max((len(cell_seeds(cell, ctx.args.seeds)) for cell in ctx.cells), default=ctx.seeds)
+    n = most_seeds(ctx.cells, ctx.args.seeds)
     versions = sorted({r["code_version"] for r in ctx.rows})
     cpus = sorted({r["cpu"] for r in ctx.rows})
     packs = {}
@@ -253,7 +258,8 @@ def write_report(args, grid_seconds: float | None, made: dict, sections: list, t
     ctx = Context(args, cells, runs, rows, folder, Family(args.bootstrap_resamples), made, grid_seconds, teachers, replace=replace)
     ctx.values.update(grid=grid_of(args), runs_planned=len(runs), runs_finished=len(rows), seeds=len(args.seeds),
                       steps=f"{args.total_timesteps // 1000}k",
-                      smallest_p=fmt_p(smallest_p(len(args.seeds), len(args.seeds))), alpha=f"{args.alpha:g}", window=args.window)
+                      smallest_p=fmt_p(smallest_p(*[most_seeds(cells, args.seeds)] * 2)), alpha=f"{args.alpha:g}",
+                      window=args.window)
     body = []
     for section in sections:
         body += [""] + section(ctx)

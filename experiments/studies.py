@@ -420,7 +420,7 @@ def tuning(ctx) -> list:
     teacher = ctx.teachers.get(shipped_teacher(LUNAR))
     if rows and teacher:  # the teacher's own test beside the students, compared with nothing
         d, t = LUNAR.digits, teacher
-        ctx.values["tuning:teacher"] = (f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (its own {t['episodes']} test episodes; "
+        ctx.values["tuning:teacher"] = (f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (± over its own {t['episodes']} test episodes; "
                                         f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,} env steps to make)")
         rows.append(["*the teacher, acting alone*", "–", "–", "–", "–", ctx.values["tuning:teacher"]] + ["–"] * 7)
     for kind, index in (("tuned", 1), ("default", 0)):  # each against PRM's of the same kind, at every seed both ran

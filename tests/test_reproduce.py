@@ -100,6 +100,10 @@ def test_the_report_header_counts_the_confirmation_seeds_in_its_grid_and_its_sma
     text = "\n".join(header(ctx, "title"))
     assert f"- grid: {len(cells)} cells x 3 seeds (1, 2, 21): {len(runs)} runs, 0 finished" in text
     assert "bootstrap over the 3 seeds a side" in text and "the smallest p 3 runs against 3 can give is 0.1" in text
+    ctx.args = suite_args("teacher")  # its side cells at the paper's five seeds: the rest at all ten
+    ctx.cells = suites.plan_cells(ctx.args)
+    ctx.runs = [cell.run(seed) for cell in ctx.cells for seed in suites.cell_seeds(cell, ctx.args.seeds)]
+    assert f"cells x 10 seeds ({', '.join(map(str, suites.SEEDS))}), or the fewer a cell names" in "\n".join(header(ctx, "title"))
 
 
 def test_a_cell_two_suites_share_is_one_set_of_runs_with_one_command():
