@@ -340,6 +340,9 @@ def residual(ctx) -> list:
 # ---------------------------------------------------------------- tuned against default
 
 
+FINISHED = ("COMPLETE", "PRUNED", "FAIL")  # the trial states tune.py counts towards --n-trials (a STOPPED one is replaced)
+
+
 def load_tuned(args) -> dict:
     """Each method's best trial from its tune.py summary in the report's folder: method -> {flag: value}."""
     from common.cli import UserError
@@ -360,7 +363,8 @@ def load_tuned(args) -> dict:
                             f"({', '.join(TUNING_SPACES[method])}): rerun its study, python tune.py --method {method} --out {path}")
         tuned[method] = summary["best"]["params"]
         plan = summary.get("plan", {})
-        budgets[method] = (len(summary["trials"]), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))
+        counted = [t for t in summary["trials"] if t.get("state", "COMPLETE") in FINISHED]  # tune.py's count: a stopped trial is replaced
+        budgets[method] = (len(counted), tuple(plan.get("seeds", ())), plan.get("steps"), plan.get("env_id"))
     if len(set(budgets.values())) > 1:  # the same budget for every method, or the comparison is not fair
         raise UserError("the tuning studies differ in trials, seeds, steps or task: "
                         + "; ".join(f"{m}: {b[0]} trials, seeds {list(b[1])}, {b[2]} steps, {b[3]}" for m, b in budgets.items()))
@@ -398,7 +402,10 @@ def tuning(ctx) -> list:
         space = ", ".join(f"{flag} {kind} [{low:g}, {high:g}]" for flag, (kind, low, high) in TUNING_SPACES[method].items())
         flags = ", ".join(f"{flag} {value:.3g}" if isinstance(value, float) else f"{flag} {value}"
                           for flag, value in summary["best"]["params"].items())
-        ctx.values.update({name + ":trials": f"{len(states)} ({states.count('COMPLETE')} complete, {states.count('PRUNED')} pruned)",
+        stopped = f"; {states.count('STOPPED')} stopped by a session's end, replaced by new trials" if "STOPPED" in states else ""
+        words = {"COMPLETE": "complete", "PRUNED": "pruned", "FAIL": "failed"}
+        counts = ", ".join(f"{states.count(state)} {words[state]}" for state in FINISHED if state != "FAIL" or state in states)
+        ctx.values.update({name + ":trials": f"{sum(states.count(state) for state in FINISHED)} ({counts}{stopped})",
                            name + ":flags": flags, name + ":best": f"{summary['best']['value']:.1f}",
                            name + ":tuned": fmt_mean_std(ctx.finals(tuned, seeds=scoring)),
                            name + ":tuned20": fmt_mean_std(ctx.finals(tuned)),
@@ -406,9 +413,16 @@ def tuning(ctx) -> list:
                            name + ":tuned:robust": robustness(ctx, tuned, ctx.finals(tuned)),
                            name + ":vs:default": ctx.compare(tuned, default)})
         ctx.values.setdefault("tuning:seeds", ", ".join(map(str, summary["plan"]["seeds"])))
+        ctx.values.setdefault("tuning:confirmation", ", ".join(map(str, ctx.args.confirmation_seeds)) or "none")
         rows.append([METHODS[method].label, space, ctx.values[name + ":trials"], flags, ctx.values[name + ":best"],
                      *(ctx.values[name + k] for k in (":default", ":default20", ":tuned", ":tuned20", ":tuned:sampled", ":vs:default",
                                                        ":default:robust", ":tuned:robust"))])
+    teacher = ctx.teachers.get(shipped_teacher(LUNAR))
+    if rows and teacher:  # the teacher's own test beside the students, compared with nothing
+        d, t = LUNAR.digits, teacher
+        ctx.values["tuning:teacher"] = (f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (± over its own {t['episodes']} test episodes; "
+                                        f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,} env steps to make)")
+        rows.append(["*the teacher, acting alone*", "–", "–", "–", "–", ctx.values["tuning:teacher"]] + ["–"] * 7)
     for kind, index in (("tuned", 1), ("default", 0)):  # each against PRM's of the same kind, at every seed both ran
         prm = cells.get("prm", (None, None))[index]
         for method, pair in cells.items():

@@ -21,7 +21,7 @@ TINY = ["--methods", "ppo", "prm", "--seeds", "1", "2", "--total-timesteps", "20
 
 TUNED = {  # what the tuning suite reads from results/tuning/*.json
     "prm": {"alpha": 2.5}, "kickstart": {"kick-coef": 1.5, "kick-decay-fraction": 0.4, "teacher-temperature": 0.05},
-    "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7}}
+    "jsrl": {"jsrl-tolerance": 0.1, "curriculum-stages": 7, "guide-steps": 50, "jsrl-eval-episodes": 3}}
 
 
 def suite_args(suite="paper", **overrides):
@@ -40,7 +40,8 @@ def test_the_tuning_suite_scores_every_default_and_tuned_cell_again_at_its_confi
     for cell in cells:
         assert suites.cell_seeds(cell, args.seeds) == list(suites.SEEDS) + list(suites.CONFIRMATION_SEEDS)
     assert not set(suites.CONFIRMATION_SEEDS) & (set(suites.SEEDS) | set(suites.TUNING_SEEDS))
-    assert "confirmation_seeds" in grid_of(args) and "confirmation_seeds" not in grid_of(suite_args("tuning"))
+    assert suite_args("tuning").confirmation_seeds == suites.CONFIRMATION_SEEDS and suite_args("paper").confirmation_seeds == ()
+    assert "confirmation_seeds" in grid_of(args) and "confirmation_seeds" not in grid_of(suite_args("tuning", confirmation_seeds=()))
     code, err = run_in_process(reproduce, ["--suite", "tuning", "--report-only", "--confirmation-seeds", "1", "21"], capsys)
     assert code == 2 and "--confirmation-seeds must be distinct and apart from --seeds" in err, err
 
@@ -53,7 +54,8 @@ def test_every_suite_plans_each_cell_once_and_each_run_once(suite):
     for cell in cells:  # every cell at every seed but the teacher study's side rungs and the continuous sweep, at the paper's five
         side = suite == "teacher" and any(f"_step{rung}.pt" in str(cell.teacher) for rung in (10_000, 300_000))
         side |= suite == "continuous" and cell not in suites.base_cells(args)
-        assert suites.cell_seeds(cell, suites.SEEDS) == list(suites.PAPER_SEEDS if side else suites.SEEDS), cell.key
+        confirm = list(suites.CONFIRMATION_SEEDS) if suite == "tuning" else []  # and the tuning suite's confirmation seeds
+        assert suites.cell_seeds(cell, suites.SEEDS) == list(suites.PAPER_SEEDS if side else suites.SEEDS) + confirm, cell.key
     for run in runs:
         assert f"--seed {run.seed} " in " ".join(run.command) and run.name.endswith(f"__seed{run.seed}")
         assert f"--env-id {run.cell.task.env_id}" in " ".join(run.command)
@@ -83,6 +85,25 @@ def test_every_cell_a_suite_runs_passes_its_scripts_own_flag_check(suite, monkey
         except (SystemExit, UserError) as e:
             refused.append(f"{cell.task.name} {cell.key}: {e} {capsys.readouterr().err.strip()}")
     assert not refused, "\n".join(refused)
+
+
+def test_the_report_header_counts_the_confirmation_seeds_in_its_grid_and_its_smallest_p():
+    from types import SimpleNamespace
+
+    from experiments.report import header
+
+    args = suite_args("tuning", seeds=(1, 2), confirmation_seeds=(21,))
+    cells = suites.plan_cells(args)
+    runs = [cell.run(seed) for cell in cells for seed in suites.cell_seeds(cell, args.seeds)]
+    ctx = SimpleNamespace(seeds=2, cells=cells, runs=runs, rows=[], args=args, family=[], grid_seconds=None,
+                          made={"command": "reproduce.py --suite tuning", "code_version": "x"})
+    text = "\n".join(header(ctx, "title"))
+    assert f"- grid: {len(cells)} cells x 3 seeds (1, 2, 21): {len(runs)} runs, 0 finished" in text
+    assert "bootstrap over the 3 seeds a side" in text and "the smallest p 3 runs against 3 can give is 0.1" in text
+    ctx.args = suite_args("teacher")  # its side cells at the paper's five seeds: the rest at all ten
+    ctx.cells = suites.plan_cells(ctx.args)
+    ctx.runs = [cell.run(seed) for cell in ctx.cells for seed in suites.cell_seeds(cell, ctx.args.seeds)]
+    assert f"cells x 10 seeds ({', '.join(map(str, suites.SEEDS))}), or the fewer a cell names" in "\n".join(header(ctx, "title"))
 
 
 def test_a_cell_two_suites_share_is_one_set_of_runs_with_one_command():
