@@ -80,8 +80,9 @@ def test_every_cell_a_suite_runs_passes_its_scripts_own_flag_check(suite, monkey
     for cell in suites.plan_cells(args):
         script, *argv = cell.command(suites.cell_seeds(cell, args.seeds)[0])
         module = importlib.import_module(script[:-3].replace("/", "."))
-        try:
-            module.check_args(cli.parse_args(module.Args, argv))
+        try:  # by the script's own parser: dqn_jsrl.py's takes --env-id's preset as its defaults
+            parsed = module.parse_with_preset(argv) if hasattr(module, "parse_with_preset") else cli.parse_args(module.Args, argv)
+            module.check_args(parsed)
         except (SystemExit, UserError) as e:
             refused.append(f"{cell.task.name} {cell.key}: {e} {capsys.readouterr().err.strip()}")
     assert not refused, "\n".join(refused)
