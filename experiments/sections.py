@@ -8,7 +8,7 @@ from experiments.collect import LATE_EVALUATIONS, teacher_info
 from experiments.plots import plot_curves, plot_student_alone
 from experiments.stats import iqm_with_ci
 from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, shipped_teacher, task_threshold
-from experiments.tables import fmt_mean_std, fmt_rate, fmt_solve, per_seed, table
+from experiments.tables import fmt_mean_std, fmt_rate, fmt_solve, fmt_teacher_cost, fmt_teacher_test, per_seed, table
 
 
 def first_read_out_note(rows: list) -> str:
@@ -50,9 +50,9 @@ def teachers(ctx) -> list:
             t = ctx.teachers[path]
             d = task.digits
             rows.append([task.name, f"{task_threshold(task, ctx.args):g}", f"`{path}`",
-                         f"{t['mean']:.{d}f} ± {t['std']:.{d}f} ({t['episodes']} episodes)",
-                         fmt_rate(t["solved_rate"]), f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}", f"`{t['command']}`"])
-            ctx.values[f"teacher:{task.name}:{path}"] = f"{t['mean']:.{d}f} ± {t['std']:.{d}f}"
+                         f"{fmt_teacher_test(t, d)} ({t['episodes']} episodes)",
+                         fmt_rate(t["solved_rate"]), fmt_teacher_cost(t), f"`{t['command']}`"])
+            ctx.values[f"teacher:{task.name}:{path}"] = fmt_teacher_test(t, d)
     if not rows:
         return []
     return ["## The tasks and their teachers", "",
@@ -68,11 +68,11 @@ def teacher_rows(ctx, cells: list, width: int) -> list:
     for path in sorted({c.teacher_file for c in cells if c.teacher_file}):
         t = ctx.teachers[path]
         row = ["–", f"the teacher, acting alone (`{path}`)",
-               f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (± over its {t['episodes']} test episodes; solved {fmt_rate(t['solved_rate'])})"]
-        rows.append(row + ["–"] * (width - len(row) - 1) + [f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"])
+               f"{fmt_teacher_test(t, d)} (± over its {t['episodes']} test episodes; solved {fmt_rate(t['solved_rate'])})"]
+        rows.append(row + ["–"] * (width - len(row) - 1) + [fmt_teacher_cost(t)])
         if path == shipped_teacher(cells[0].task):  # what README's blocks quote beside the students
-            ctx.values[f"{cells[0].task.name}:teacher:test"] = f"{t['mean']:.{d}f} ± {t['std']:.{d}f}"
-            ctx.values[f"{cells[0].task.name}:teacher:cost"] = f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,}"
+            ctx.values[f"{cells[0].task.name}:teacher:test"] = fmt_teacher_test(t, d)
+            ctx.values[f"{cells[0].task.name}:teacher:cost"] = fmt_teacher_cost(t)
     return rows
 
 

@@ -12,7 +12,7 @@ from experiments.plots import errorbar, finish, plot_band, pyplot, reference_ban
 from experiments.suites import (ALPHAS, CONTROLS, EVAL_INTERVAL, LUNAR, ROOT, SUITE_TASKS, suite_home, WEAK_ALPHAS,
                                 WEAK_RUNG, Cell,
                                 ladder_teacher, shipped_teacher, study_teachers, teacher_label)
-from experiments.tables import fmt_mean_std, fmt_rate, per_seed, table
+from experiments.tables import fmt_mean_std, fmt_rate, fmt_teacher_cost, fmt_teacher_test, per_seed, table
 
 
 def cell_like(ctx, teacher="default", **changes):
@@ -419,9 +419,8 @@ def tuning(ctx) -> list:
                                                        ":default:robust", ":tuned:robust"))])
     teacher = ctx.teachers.get(shipped_teacher(LUNAR))
     if rows and teacher:  # the teacher's own test beside the students, compared with nothing
-        d, t = LUNAR.digits, teacher
-        ctx.values["tuning:teacher"] = (f"{t['mean']:.{d}f} ± {t['std']:.{d}f} (± over its own {t['episodes']} test episodes; "
-                                        f"{'≥' if t['cost_is_bound'] else ''}{t['cost']:,} env steps to make)")
+        ctx.values["tuning:teacher"] = (f"{fmt_teacher_test(teacher, LUNAR.digits)} (± over its own {teacher['episodes']} test "
+                                        f"episodes; {fmt_teacher_cost(teacher)} env steps to make)")
         rows.append(["*the teacher, acting alone*", "–", "–", "–", "–", ctx.values["tuning:teacher"]] + ["–"] * 7)
     for kind, index in (("tuned", 1), ("default", 0)):  # each against PRM's of the same kind, at every seed both ran
         prm = cells.get("prm", (None, None))[index]

@@ -59,6 +59,16 @@ def fmt_rate(rate: float | None) -> str:
     return "–" if rate is None else f"{rate:.2f}"
 
 
+def fmt_teacher_test(teacher: dict, digits: int) -> str:
+    """A teacher's own test return: mean ± std over its test episodes (experiments.collect.teacher_info)."""
+    return f"{teacher['mean']:.{digits}f} ± {teacher['std']:.{digits}f}"
+
+
+def fmt_teacher_cost(teacher: dict) -> str:
+    """Every env step the teacher took, a lower bound where its file does not record them all."""
+    return f"{'≥' if teacher['cost_is_bound'] else ''}{teacher['cost']:,}"
+
+
 def fmt_comparison(item: dict, alpha: float = 0.05) -> str:
     """P(X > Y) [CI], the exact p and its Holm-adjusted value. Unless the adjusted p is below alpha the pair is said to be
     not distinguishable: the data fail to tell them apart, which is not evidence that they are alike."""
