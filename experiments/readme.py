@@ -1,8 +1,8 @@
 """README's study blocks, and results/README.md's (the studies README, a front door, has no room for), generated: each
 block between <!-- results:NAME --> and <!-- /results:NAME --> is the template experiments/readme/NAME.md with its
 {{placeholders}} filled from results/NAME/values.json, which the study's report wrote from its runs, or from
-results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number). A template holds no
-number of its own.
+results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number); {{@OTHER:key}} takes
+the key from results/OTHER's values instead (a block across studies). A template holds no number of its own.
 
     python -m experiments.readme           # rewrite every block from the committed values
     python -m experiments.readme --check   # exit 1, naming the block, if README differs from what the data give
@@ -35,19 +35,37 @@ def flattened(values: dict, prefix: str = "") -> dict:
     return flat
 
 
-def render(name: str) -> str:
-    """The block NAME as its template and the committed values give it."""
-    with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
-        template = f.read()
+def study_values(name: str) -> tuple:
+    """(path, flat values) of study or benchmark NAME's committed values; UserError if it has none yet."""
     paths = [os.path.join("results", name, "values.json"), os.path.join("results", f"{name}.json")]
     found = [path for path in paths if os.path.exists(os.path.join(ROOT, path))]
     if not found:
         raise UserError(f"README block {name}: {paths[0]} is missing (run its suite's report first)")
     with open(os.path.join(ROOT, found[0])) as f:
-        values = flattened(json.load(f))
-    missing = sorted({key.split("|")[0] for key in PLACEHOLDER.findall(template) if key.split("|")[0] not in values})
-    if missing:
-        raise UserError(f"experiments/readme/{name}.md names values {found[0]} lacks: {', '.join(missing[:5])}")
+        return found[0], flattened(json.load(f))
+
+
+def sources(template: str, name: str) -> dict:
+    """{study: [keys]} a template names: its own study's unless a key says @OTHER:."""
+    named = {}
+    for key in PLACEHOLDER.findall(template):
+        key = key.split("|")[0]
+        study, _, rest = key[1:].partition(":") if key.startswith("@") else (name, "", key)
+        named.setdefault(study, []).append(rest)
+    return named
+
+
+def render(name: str) -> str:
+    """The block NAME as its template and the committed values give it."""
+    with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
+        template = f.read()
+    values = {}
+    for study, keys in sources(template, name).items():
+        path, found = study_values(study)
+        missing = sorted({key for key in keys if key not in found})
+        if missing:
+            raise UserError(f"experiments/readme/{name}.md names values {path} lacks: {', '.join(missing[:5])}")
+        values.update({(key if study == name else f"@{study}:{key}"): found[key] for key in keys})
 
     def value(match):
         key, _, spec = match.group(1).partition("|")
@@ -117,10 +135,12 @@ def update(args=None):
     """Rewrite the documents' blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     def one(match):
         name = match.group(2)
-        if args is not None and os.path.abspath(args.out_dir) != os.path.join(ROOT, "results", name):  # a report elsewhere: not README's
-            return match.group(0)
         if not os.path.exists(os.path.join(TEMPLATES, f"{name}.md")):
             return match.group(0)
+        with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
+            studies = sources(f.read(), name)
+        if args is not None and os.path.abspath(args.out_dir) not in {os.path.join(ROOT, "results", s) for s in studies}:
+            return match.group(0)  # a report elsewhere, or of a study this block does not read
         try:
             return match.group(1) + render(name) + match.group(4)
         except UserError:

@@ -135,6 +135,10 @@ def ranking(ctx) -> list:
                   *table(["rank", "method", "final return, deterministic", "sampled", "env steps to solve", "IQM [95% CI]",
                           "against PPO", "against PRM", "per seed, deterministic", "worst seed; seeds swinging late",
                           "training return (last 100)", "env steps in all"], rows)]
+        learner = {c.method: c for c in cells}
+        if "dqn-jsrl" in learner and "dqn" in learner:  # JSRL's gain is over its own learner, the same DQN with no guide
+            token = ctx.values[f"{task.name}:dqn-jsrl:vs:dqn"] = ctx.compare(learner["dqn-jsrl"], learner["dqn"])
+            lines += ["", f"{learner['dqn-jsrl'].label} against {learner['dqn'].label}: {token}."]
     return lines
 
 

@@ -5,6 +5,7 @@ import ast
 import glob
 import json
 import os
+from types import SimpleNamespace
 
 import pytest
 
@@ -390,6 +391,24 @@ def test_readme_check_fails_on_an_edited_number_and_help_or_a_bad_flag_changes_n
     assert run_in_process(readme, [], capsys)[0] == 0
     assert "PRM ends at 234.2." in (tmp_path / "README.md").read_text()
     assert run_in_process(readme, ["--check"], capsys)[0] == 0
+
+
+def test_a_block_across_studies_takes_each_value_from_the_study_it_names(tmp_path, monkeypatch, capsys):
+    text = "intro\n<!-- results:x -->\nPRM ends at 234.2.\n<!-- /results:x -->\n<!-- results:z -->\nstale\n<!-- /results:z -->\n"
+    fake_readme(tmp_path, monkeypatch, text)
+    (tmp_path / "experiments" / "readme" / "z.md").write_text("{{@x:a}} against {{@y:b}}.\n")  # z has no values of its own
+    code, err = run_in_process(readme, ["--check"], capsys)
+    assert code == 2 and "results/y/values.json is missing" in err, err
+    (tmp_path / "results" / "y").mkdir()
+    (tmp_path / "results" / "y" / "values.json").write_text('{"b": "12.5"}')
+    readme.update(SimpleNamespace(out_dir=str(tmp_path / "results" / "w")))  # a report of a study z does not read: left as it is
+    assert "stale" in (tmp_path / "README.md").read_text()
+    readme.update(SimpleNamespace(out_dir=str(tmp_path / "results" / "y")))
+    assert "\n234.2 against 12.5.\n" in (tmp_path / "README.md").read_text()
+    assert run_in_process(readme, ["--check"], capsys)[0] == 0
+    (tmp_path / "results" / "y" / "values.json").write_text('{"c": "1"}')
+    code, err = run_in_process(readme, ["--check"], capsys)
+    assert code == 2 and "results/y/values.json lacks: b" in err, err
 
 
 def test_the_instruments_cost_is_what_the_committed_runs_give(tmp_path, capsys):
