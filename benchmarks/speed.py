@@ -44,7 +44,9 @@ SUITES = {
                    ("ppo_continuous.py", ["ppo_continuous.py", *NO_EVAL])],
     # TD3 on LunarLanderContinuous, both validating as train_teacher_td3.py does
     "td3": [("SB3 TD3 + validation", ["benchmarks/sb3_peers.py", "--algo", "td3", "--env-id", "LunarLanderContinuous-v3", "--validation"]),
-            ("train_teacher_td3.py", ["train_teacher_td3.py", "--test-episodes", "10"])],
+            ("train_teacher_td3.py", ["train_teacher_td3.py", "--test-episodes", "10"]),
+            # the matmuls on the CPU's bf16 units where it has them (AVX512-BF16, AMX); elsewhere emulated, and slower
+            ("train_teacher_td3.py --precision bf16", ["train_teacher_td3.py", "--test-episodes", "10", "--precision", "bf16"])],
     # train_teacher.py validates as it trains (10 greedy episodes every 10k steps, to keep the best network); the peer
     # does the same with SB3's EvalCallback, and plain SB3 DQN (no validation) is measured beside them
     "dqn": [("SB3 DQN + validation", ["benchmarks/sb3_peers.py", "--algo", "dqn", "--validation"]),
