@@ -280,6 +280,21 @@ def test_speed_headline_is_the_median_of_within_repeat_ratios():
     assert speed.within_repeat_ratios(results, "ours", "peer") == [4.0, 2.5, 3.0]  # a ratio of medians would say 4.0
 
 
+def test_profile_shares_count_each_function_once_a_sample_and_the_main_thread_only(tmp_path):
+    sys.path.insert(0, os.path.join(suites.ROOT, "benchmarks"))
+    import lzma
+
+    import profile_shares
+
+    stacks = ["<module> (ppo_prm.py:1);main (ppo_prm.py:9);step (env.py:3);step (env.py:3) 6",  # a recursion counts once
+              "<module> (ppo_prm.py:1);main (ppo_prm.py:9);backward (graph.py:5) 2",
+              "run (threading.py:1);wait (threading.py:2) 90"]  # the writer thread: not the run's
+    with lzma.open(tmp_path / "p.txt.xz", "wt") as f:
+        f.write("\n".join(stacks) + "\n")
+    total, shares = profile_shares.inclusive_shares(str(tmp_path / "p.txt.xz"), ("ppo_prm.py",))
+    assert total == 8 and shares["step"] == 0.75 and shares["backward"] == 0.25 and shares["main"] == 1.0 and "wait" not in shares
+
+
 # ------------------------------------------------------------------ the archive and the README blocks
 
 

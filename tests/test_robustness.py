@@ -53,6 +53,7 @@ def one_line_error(result) -> bool:
     (["reproduce.py", "--alpha", "nan"], "--alpha must be a finite number"),
     (["reproduce.py", "--seeds", "1", "1"], "--seeds must be distinct"),
     (["benchmarks/speed.py", "--repeats", "0"], "--repeats must be > 0"),
+    (["benchmarks/profile_shares.py", "--profiles", "no_such_profile.txt"], "no_such_profile.txt does not exist"),
 ])
 def test_every_bad_flag_is_refused_in_one_line_and_nothing_is_written(tmp_path, argv, message, capsys):
     import importlib
