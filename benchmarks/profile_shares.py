@@ -1,5 +1,6 @@
 """Shares of a training run's main thread, from a py-spy profile in its raw (collapsed-stack) format: each function's share of
-the samples whose stack holds it, the functions a run spends most in first. The profiles committed under results/ were
+the samples whose stack holds it, the functions a run spends most in first (a function is its bare name: two of one name in
+different files count as one). The profiles committed under results/ were
 recorded as
 
     py-spy record --format raw --rate 100 --output prm10.txt -- python ppo_prm.py --seeds 42 43 ... 51 --total-timesteps 51200
@@ -15,7 +16,7 @@ from dataclasses import dataclass, field
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from common.cli import UserError, parse_args, run_command  # noqa: E402
+from common.cli import UserError, check_flags, parse_args, run_command  # noqa: E402
 
 
 @dataclass
@@ -59,6 +60,7 @@ def main(args: Args):
 
 
 def check_args(args: Args):
+    check_flags(args, non_negative=("top",))
     if not args.profiles:
         raise UserError("--profiles: give at least one py-spy raw profile")
     missing = [p for p in args.profiles if not os.path.exists(p)]
