@@ -35,23 +35,24 @@ def flattened(values: dict, prefix: str = "") -> dict:
     return flat
 
 
-def study_values(name: str) -> tuple:
-    """(path, flat values) of study or benchmark NAME's committed values; UserError if it has none yet."""
-    paths = [os.path.join("results", name, "values.json"), os.path.join("results", f"{name}.json")]
+def study_values(study: str, block: str) -> tuple:
+    """(path, flat values) of a study's or a benchmark's committed values; UserError, naming the block that reads them, if
+    it has none yet."""
+    paths = [os.path.join("results", study, "values.json"), os.path.join("results", f"{study}.json")]
     found = [path for path in paths if os.path.exists(os.path.join(ROOT, path))]
     if not found:
-        raise UserError(f"README block {name}: {paths[0]} is missing (run its suite's report first)")
+        raise UserError(f"README block {block}: {paths[0]} is missing (run its suite's report first)")
     with open(os.path.join(ROOT, found[0])) as f:
         return found[0], flattened(json.load(f))
 
 
 def sources(template: str, name: str) -> dict:
-    """{study: [keys]} a template names: its own study's unless a key says @OTHER:."""
+    """{study: {placeholder's key: the study's key}} of what a template names: block NAME's own study's, or @OTHER's."""
     named = {}
-    for key in PLACEHOLDER.findall(template):
-        key = key.split("|")[0]
-        study, _, rest = key[1:].partition(":") if key.startswith("@") else (name, "", key)
-        named.setdefault(study, []).append(rest)
+    for placeholder in PLACEHOLDER.findall(template):
+        written = placeholder.split("|")[0]
+        study, _, key = written[1:].partition(":") if written.startswith("@") else (name, "", written)
+        named.setdefault(study, {})[written] = key
     return named
 
 
@@ -61,11 +62,11 @@ def render(name: str) -> str:
         template = f.read()
     values = {}
     for study, keys in sources(template, name).items():
-        path, found = study_values(study)
-        missing = sorted({key for key in keys if key not in found})
+        path, found = study_values(study, name)
+        missing = sorted({key for key in keys.values() if key not in found})
         if missing:
             raise UserError(f"experiments/readme/{name}.md names values {path} lacks: {', '.join(missing[:5])}")
-        values.update({(key if study == name else f"@{study}:{key}"): found[key] for key in keys})
+        values.update({written: found[key] for written, key in keys.items()})
 
     def value(match):
         key, _, spec = match.group(1).partition("|")
@@ -135,9 +136,10 @@ def update(args=None):
     """Rewrite the documents' blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     def one(match):
         name = match.group(2)
-        if not os.path.exists(os.path.join(TEMPLATES, f"{name}.md")):
+        path = os.path.join(TEMPLATES, f"{name}.md")
+        if not os.path.exists(path):
             return match.group(0)
-        with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
+        with open(path) as f:
             studies = sources(f.read(), name)
         if args is not None and os.path.abspath(args.out_dir) not in {os.path.join(ROOT, "results", s) for s in studies}:
             return match.group(0)  # a report elsewhere, or of a study this block does not read

@@ -137,7 +137,7 @@ def ranking(ctx) -> list:
                           "training return (last 100)", "env steps in all"], rows)]
         learner = {c.method: c for c in cells}
         if "dqn-jsrl" in learner and "dqn" in learner:  # JSRL's gain is over its own learner, the same DQN with no guide
-            token = ctx.values[f"{task.name}:dqn-jsrl:vs:dqn"] = ctx.compare(learner["dqn-jsrl"], learner["dqn"])
+            token = ctx.values[f"{task.name}:{learner['dqn-jsrl'].key}:vs:dqn"] = ctx.compare(learner["dqn-jsrl"], learner["dqn"])
             lines += ["", f"{learner['dqn-jsrl'].label} against {learner['dqn'].label}: {token}."]
     return lines
 

@@ -397,8 +397,9 @@ def test_a_block_across_studies_takes_each_value_from_the_study_it_names(tmp_pat
     text = "intro\n<!-- results:x -->\nPRM ends at 234.2.\n<!-- /results:x -->\n<!-- results:z -->\nstale\n<!-- /results:z -->\n"
     fake_readme(tmp_path, monkeypatch, text)
     (tmp_path / "experiments" / "readme" / "z.md").write_text("{{@x:a}} against {{@y:b}}.\n")  # z has no values of its own
+    (tmp_path / "experiments" / "readme" / "x.md").write_text("PRM ends at {{@x:a}}.\n")  # its own, named as another's would be
     code, err = run_in_process(readme, ["--check"], capsys)
-    assert code == 2 and "results/y/values.json is missing" in err, err
+    assert code == 2 and "README block z: results/y/values.json is missing" in err, err
     (tmp_path / "results" / "y").mkdir()
     (tmp_path / "results" / "y" / "values.json").write_text('{"b": "12.5"}')
     readme.update(SimpleNamespace(out_dir=str(tmp_path / "results" / "w")))  # a report of a study z does not read: left as it is
