@@ -108,7 +108,7 @@ SUITE_TASKS = {"paper": (LUNAR,), "sparse": (MOUNTAIN_CAR, ACROBOT, LUNAR_DELAYE
                "continuous": (LUNAR_CONTINUOUS, PENDULUM), "controls": (LUNAR, LUNAR_DELAYED, MOUNTAIN_CAR), "tuning": (LUNAR,),
                "minigrid": MINIGRID, "mujoco": MUJOCO}
 SUITE_METHODS = {"paper": DEFAULT_METHODS,
-                 "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only", "jsrl-random", "dqn", "dqn-jsrl"),
+                 "sparse": ("ppo", "prm", "pbrs", "kickstart", "jsrl", "hurl", "bc", "bc-only"),
                  "teacher": ("ppo", "prm", "pbrs", "kickstart"),
                  "continuous": CONTINUOUS_METHODS, "controls": ("ppo", "prm", "pbrs"),
                  "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl", "bc", "jsrl-random", "sb3-ppo"),
