@@ -1,8 +1,8 @@
 """README's study blocks, and results/README.md's (the studies README, a front door, has no room for), generated: each
 block between <!-- results:NAME --> and <!-- /results:NAME --> is the template experiments/readme/NAME.md with its
 {{placeholders}} filled from results/NAME/values.json, which the study's report wrote from its runs, or from
-results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number). A template holds no
-number of its own.
+results/NAME.json, which a benchmark wrote (nested keys joined by ":"; {{key|.2f}} formats a number); {{@OTHER:key}} takes
+the key from results/OTHER's values instead (a block across studies). A template holds no number of its own.
 
     python -m experiments.readme           # rewrite every block from the committed values
     python -m experiments.readme --check   # exit 1, naming the block, if README differs from what the data give
@@ -35,19 +35,38 @@ def flattened(values: dict, prefix: str = "") -> dict:
     return flat
 
 
+def study_values(study: str, block: str) -> tuple:
+    """(path, flat values) of a study's or a benchmark's committed values; UserError, naming the block that reads them, if
+    it has none yet."""
+    paths = [os.path.join("results", study, "values.json"), os.path.join("results", f"{study}.json")]
+    found = [path for path in paths if os.path.exists(os.path.join(ROOT, path))]
+    if not found:
+        raise UserError(f"README block {block}: {paths[0]} is missing (run its suite's report first)")
+    with open(os.path.join(ROOT, found[0])) as f:
+        return found[0], flattened(json.load(f))
+
+
+def sources(template: str, name: str) -> dict:
+    """{study: {placeholder's key: the study's key}} of what a template names: block NAME's own study's, or @OTHER's."""
+    named = {}
+    for placeholder in PLACEHOLDER.findall(template):
+        written = placeholder.split("|")[0]
+        study, _, key = written[1:].partition(":") if written.startswith("@") else (name, "", written)
+        named.setdefault(study, {})[written] = key
+    return named
+
+
 def render(name: str) -> str:
     """The block NAME as its template and the committed values give it."""
     with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
         template = f.read()
-    paths = [os.path.join("results", name, "values.json"), os.path.join("results", f"{name}.json")]
-    found = [path for path in paths if os.path.exists(os.path.join(ROOT, path))]
-    if not found:
-        raise UserError(f"README block {name}: {paths[0]} is missing (run its suite's report first)")
-    with open(os.path.join(ROOT, found[0])) as f:
-        values = flattened(json.load(f))
-    missing = sorted({key.split("|")[0] for key in PLACEHOLDER.findall(template) if key.split("|")[0] not in values})
-    if missing:
-        raise UserError(f"experiments/readme/{name}.md names values {found[0]} lacks: {', '.join(missing[:5])}")
+    values = {}
+    for study, keys in sources(template, name).items():
+        path, found = study_values(study, name)
+        missing = sorted({key for key in keys.values() if key not in found})
+        if missing:
+            raise UserError(f"experiments/readme/{name}.md names values {path} lacks: {', '.join(missing[:5])}")
+        values.update({written: found[key] for written, key in keys.items()})
 
     def value(match):
         key, _, spec = match.group(1).partition("|")
@@ -117,10 +136,13 @@ def update(args=None):
     """Rewrite the documents' blocks (a report just wrote its values); blocks whose values are not there yet are left as they are."""
     def one(match):
         name = match.group(2)
-        if args is not None and os.path.abspath(args.out_dir) != os.path.join(ROOT, "results", name):  # a report elsewhere: not README's
+        path = os.path.join(TEMPLATES, f"{name}.md")
+        if not os.path.exists(path):
             return match.group(0)
-        if not os.path.exists(os.path.join(TEMPLATES, f"{name}.md")):
-            return match.group(0)
+        with open(path) as f:
+            studies = sources(f.read(), name)
+        if args is not None and os.path.abspath(args.out_dir) not in {os.path.join(ROOT, "results", s) for s in studies}:
+            return match.group(0)  # a report elsewhere, or of a study this block does not read
         try:
             return match.group(1) + render(name) + match.group(4)
         except UserError:
