@@ -56,10 +56,11 @@ def sources(template: str, name: str) -> dict:
     return named
 
 
-def render(name: str) -> str:
-    """The block NAME as its template and the committed values give it."""
-    with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
-        template = f.read()
+def render(name: str, template: str | None = None) -> str:
+    """The block NAME as its template (the text given, or read from experiments/readme/) and the committed values give it."""
+    if template is None:
+        with open(os.path.join(TEMPLATES, f"{name}.md")) as f:
+            template = f.read()
     values = {}
     for study, keys in sources(template, name).items():
         path, found = study_values(study, name)
@@ -140,11 +141,11 @@ def update(args=None):
         if not os.path.exists(path):
             return match.group(0)
         with open(path) as f:
-            studies = sources(f.read(), name)
-        if args is not None and os.path.abspath(args.out_dir) not in {os.path.join(ROOT, "results", s) for s in studies}:
+            template = f.read()
+        if args is not None and os.path.abspath(args.out_dir) not in {os.path.join(ROOT, "results", s) for s in sources(template, name)}:
             return match.group(0)  # a report elsewhere, or of a study this block does not read
         try:
-            return match.group(1) + render(name) + match.group(4)
+            return match.group(1) + render(name, template) + match.group(4)
         except UserError:
             return match.group(0)
 

@@ -108,8 +108,8 @@ def ranking(ctx) -> list:
         cells = [c for c in ctx.base(task) if np.isfinite(ctx.finals(c)).all()]  # an SB3 run has no student-alone evaluation
         if not cells:
             continue
-        ppo = next((c for c in cells if c.method == "ppo"), None)
-        prm = next((c for c in cells if c.method == "prm"), None)
+        by_method = {c.method: c for c in reversed(cells)}  # each method's first cell: its references and JSRL's learner
+        ppo, prm = by_method.get("ppo"), by_method.get("prm")
         rows, d = [], task.digits
         for rank, cell in enumerate(sorted(cells, key=lambda c: -np.nanmean(ctx.finals(c))), 1):
             rs, finals = ctx.cell_rows(cell), ctx.finals(cell)
@@ -135,10 +135,10 @@ def ranking(ctx) -> list:
                   *table(["rank", "method", "final return, deterministic", "sampled", "env steps to solve", "IQM [95% CI]",
                           "against PPO", "against PRM", "per seed, deterministic", "worst seed; seeds swinging late",
                           "training return (last 100)", "env steps in all"], rows)]
-        learner = {c.method: c for c in cells}
-        if "dqn-jsrl" in learner and "dqn" in learner:  # JSRL's gain is over its own learner, the same DQN with no guide
-            token = ctx.values[f"{task.name}:{learner['dqn-jsrl'].key}:vs:dqn"] = ctx.compare(learner["dqn-jsrl"], learner["dqn"])
-            lines += ["", f"{learner['dqn-jsrl'].label} against {learner['dqn'].label}: {token}."]
+        jsrl, dqn = by_method.get("dqn-jsrl"), by_method.get("dqn")
+        if jsrl and dqn:  # JSRL's gain is over its own learner, the same DQN with no guide
+            token = ctx.values[f"{task.name}:{jsrl.key}:vs:dqn"] = ctx.compare(jsrl, dqn)
+            lines += ["", f"{jsrl.label} against {dqn.label}: {token}."]
     return lines
 
 
