@@ -12,6 +12,7 @@ common.metrics.new_run_dir made. tests/test_outputs.py finds any write that bypa
 
 import json
 import os
+import shlex
 
 from common.cli import UserError
 
@@ -88,8 +89,9 @@ def writable_dir(folder: str, what: str) -> str:
 
 
 def command_line(program: str, argv: list) -> str:
-    """A command as an artefact records it: program and its flags, less --overwrite (which changes nothing of what is made)."""
-    return " ".join([program, *(arg for arg in argv if arg != "--overwrite")])
+    """A command as an artefact records it: program and its flags, less --overwrite (which changes nothing of what is made),
+    each flag quoted where a shell needs it (a value with spaces), so the line can be pasted to rerun it."""
+    return " ".join([program, shlex.join(arg for arg in argv if arg != "--overwrite")]).rstrip()
 
 
 def regenerates(json_path: str, command: str) -> bool:

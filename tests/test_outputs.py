@@ -421,3 +421,14 @@ def test_the_instruments_cost_is_what_the_committed_runs_give(tmp_path, capsys):
     committed = json.load(open(os.path.join(ROOT, "results", "cost.json")))
     assert {k: v for k, v in made.items() if k != "command"} == {k: v for k, v in committed.items() if k != "command"}
     assert made["process_minutes"] < made["summed_over_reports"]  # a cell two suites share is counted once
+
+
+def test_a_recorded_command_splits_back_into_its_flags_a_value_with_spaces_included():
+    import shlex
+
+    from common.outputs import command_line
+
+    argv = ["--seeds", "1", "2", "--train-flags=--total-timesteps 300 --hidden-sizes 8 8", "--out", "a b/t.md", "--overwrite"]
+    line = command_line("python benchmarks/precision.py", argv)
+    assert shlex.split(line) == ["python", "benchmarks/precision.py", *argv[:-1]]  # less --overwrite, which changes nothing made
+    assert command_line("python -m experiments.cost", []) == "python -m experiments.cost"

@@ -55,6 +55,8 @@ def shrunk(command: str, scratch: str):
     bare = without_size_and_output(argv)
     if bare != argv and bare in [shlex.split(c)[1:] for c in readme_commands()]:
         return None, f"`python {shlex.join(bare)}`, which README shows too, runs it small (CI's time)"
+    if script == "benchmarks/precision.py":
+        return None, "tests/test_td3.py runs it tiny and checks its table (CI's time)"
     covered = {**dict.fromkeys(TINY_SUITES, "tests/test_reproduce.py"), **dict.fromkeys(("minigrid", "mujoco"), "tests/test_breadth.py")}
     if script == "reproduce.py" and argv[1:2] == ["--suite"] and len(argv) == 3 and argv[2] in covered:
         return None, f"{covered[argv[2]]} runs the {argv[2]} suite tiny and checks its report (CI's time)"

@@ -235,3 +235,39 @@ def test_one_seed_is_bit_for_bit_the_td3_teacher_the_code_before_td3_packs_made(
         assert now.keys() == then.keys() and all(torch.equal(now[k], then[k]) for k in now)
     now, then = read_episodes(str(tmp_path / "runs" / "now")), read_episodes(str(tmp_path / "runs" / "before"))
     assert all(np.array_equal(now[c], then[c]) for c in then)
+
+
+@pytest.mark.slow
+def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_nothing(tmp_path):
+    import numpy as np
+
+    from experiments.stats import probability_of_improvement
+    from tests.helpers import run_script
+
+    tiny = ("--total-timesteps 300 --learning-starts 150 --hidden-sizes 8 8 --batch-size 16 --eval-interval 300 --eval-episodes 1 "
+            "--test-episodes 2")
+    argv = ["benchmarks/precision.py", "--seeds", "1", "2", f"--train-flags={tiny}", "--runs-dir", str(tmp_path / "runs"),
+            "--out", str(tmp_path / "out" / "table.md"), "--bootstrap-resamples", "100"]
+    first = run_script(*argv)
+    assert first.returncode == 0, first.stderr + first.stdout
+    value = json.loads((tmp_path / "out" / "table.json").read_text())
+    (task_dir,) = (tmp_path / "runs").iterdir()  # a trial's flags: a folder of its own beside the preset's
+    assert task_dir.name.startswith("Pendulum-v1__")
+    for precision in ("fp32", "bf16"):
+        for seed, test_return in zip((1, 2), value["test_return"][precision], strict=True):
+            summary = json.loads((task_dir / precision / f"train_teacher_td3__seed{seed}" / "summary.json").read_text())
+            assert summary["args"]["precision"] == precision and summary["args"]["total_timesteps"] == 300
+            assert test_return == summary["evaluation"]["mean_return"]
+    bf16, fp32 = np.array(value["test_return"]["bf16"]), np.array(value["test_return"]["fp32"])
+    assert not np.array_equal(bf16, fp32)  # bf16 rounds otherwise: two different runs compared
+    prob, (low, high) = probability_of_improvement(bf16, fp32, 100)
+    assert value["p_bf16_above_fp32"] == [prob, low, high]  # P(bf16 > fp32), not the other way
+    table = (tmp_path / "out" / "table.md").read_text()
+    for name, x in (("bf16", bf16), ("fp32", fp32)):
+        assert f"| {name} | {x.mean():.1f} ± {x.std(ddof=1):.1f} |" in table
+    assert "bf16 is not distinguishable from fp32" in table and "cannot go below p = 0.333" in table  # two seeds a side
+    again = run_script(*argv)
+    assert again.returncode == 0 and again.stdout.count("2 of 2 runs already finished; running 0") == 2, again.stderr + again.stdout
+    assert (tmp_path / "out" / "table.md").read_text().split("\n")[4:] == table.split("\n")[4:]
+    other = run_script(*[a if a != "2" else "3" for a in argv])  # another command's table is never overwritten
+    assert other.returncode == 2 and other.stderr.startswith("error:") and (tmp_path / "out" / "table.md").read_text() == table

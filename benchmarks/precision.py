@@ -1,0 +1,133 @@
+"""Does TD3 learn as well in bf16 as in fp32? train_teacher_td3.py at both --precision values on the same rl-zoo preset and
+seeds, each seed its own process (run by experiments.launch, so a stopped check resumes where it stopped), then the teachers'
+test returns side by side: mean ± sample std over the seeds, P(bf16 > fp32) with a bootstrap interval and the exact
+Mann-Whitney p.
+
+    python benchmarks/precision.py                                             # Pendulum-v1 (its 20k preset), 5 seeds
+    python benchmarks/precision.py --env-id LunarLanderContinuous-v3 --seeds 1 2
+
+bf16 runs the networks' matmuls in bfloat16 (torch.autocast; weights and Adam state stay fp32). Where the CPU has no bf16 units
+it is emulated, several times slower than fp32: that changes its cost, which the table gives, not what it computes.
+"""
+
+import hashlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import train_teacher_td3  # noqa: E402
+from common.cli import UserError, parse_args, run_command  # noqa: E402
+from common.env import SameStepEnvs  # noqa: E402
+from common.metrics import SUMMARY_FILE  # noqa: E402
+from common.outputs import claim, command_line, regenerates, write_file, write_json  # noqa: E402
+from experiments.stats import mann_whitney_p, probability_of_improvement, smallest_p  # noqa: E402
+from experiments.tables import fmt_ci, fmt_mean_std, fmt_p, per_seed, table, verdict  # noqa: E402
+
+PRECISIONS = ("fp32", "bf16")
+# flags this benchmark sets for every run (a --train-flags one would relabel or misplace the runs)
+RESERVED = ("--precision", "--env-id", "--seed", "--seeds", "--runs-dir", "--run-name", "--save-path", "--evaluate", "--import-sb3",
+            "--overwrite")
+
+
+@dataclass
+class Args:
+    env_id: str = "Pendulum-v1"
+    """the task; train_teacher_td3.py's preset for it (rl-zoo's) sets the budget"""
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
+    """one teacher a seed and precision, each its own process"""
+    workers: int = 2
+    """processes at a time"""
+    train_flags: str = ""
+    """more flags for every run of train_teacher_td3.py, e.g. a shorter --total-timesteps for a trial (then not its preset's)"""
+    runs_dir: str = "runs/precision"
+    """where the runs go, {runs_dir}/{env_id}/{precision}/; a finished run of the same command is not rerun"""
+    out: str | None = None
+    """the table (markdown; a JSON of its values beside it); default results/precision_{env_id}.md"""
+    bootstrap_resamples: int = 10_000
+    """resamples of P(bf16 > fp32)'s interval"""
+    overwrite: bool = False
+    """replace an existing --out that another command made"""
+
+
+def launch(args: Args, precision: str) -> str:
+    """Every seed's run at this precision (finished ones skipped); their folder."""
+    runs_dir = os.path.join(args.runs_dir, args.task_dir, precision)
+    run = f"python train_teacher_td3.py --env-id {args.env_id} --precision {precision} {args.train_flags}".strip()
+    command = ["-m", "experiments.launch", "--command", run, "--seeds", *map(str, args.seeds), "--workers", str(args.workers),
+               "--runs-dir", runs_dir]
+    if subprocess.run([sys.executable, *command], cwd=ROOT).returncode != 0:
+        raise UserError(f"a {precision} run failed (its log is in {runs_dir}); rerun this command to retry the unfinished ones")
+    return runs_dir
+
+
+def read_runs(runs_dir: str, seeds: list) -> list:
+    """Each seed's summary.json, in the order of seeds (the launcher's folder names)."""
+    summaries = []
+    for seed in seeds:
+        with open(os.path.join(runs_dir, f"train_teacher_td3__seed{seed}", SUMMARY_FILE)) as f:
+            summaries.append(json.load(f))
+    return summaries
+
+
+def main(args: Args) -> dict:
+    runs = {precision: read_runs(launch(args, precision), args.seeds) for precision in PRECISIONS}
+    tests = {p: np.array([s["evaluation"]["mean_return"] for s in runs[p]]) for p in PRECISIONS}
+    seconds = {p: np.array([s["train_seconds"] for s in runs[p]]) for p in PRECISIONS}
+    p_value = mann_whitney_p(tests["bf16"], tests["fp32"])
+    prob, (lo, hi) = probability_of_improvement(tests["bf16"], tests["fp32"], args.bootstrap_resamples)
+    said = verdict(dict(p_holm=p_value, poi=prob), "bf16", "fp32")  # one comparison: Holm over it is the raw p
+    floor = smallest_p(len(args.seeds), len(args.seeds))
+    first = runs["fp32"][0]
+    lines = [f"# TD3 in bf16 beside fp32 on {args.env_id}", "",
+             f"Command: `{args.command}`; code version `{first['code_version']}`, on {first['cpu']}.", "",
+             f"`{' '.join(['train_teacher_td3.py', '--env-id', args.env_id, '--precision', 'P', args.train_flags]).strip()}`, "
+             f"{first['total_timesteps']:,} env steps{'' if args.train_flags else ' (its preset)'}, seeds "
+             f"{', '.join(map(str, args.seeds))}, one process a run. Test return: each teacher's greedy test over its own "
+             f"{first['evaluation']['episodes']} held-out episodes (the network its validation chose); ± the sample std over seeds.", "",
+             *table(["precision", "test return", "per seed", "training seconds a run"],
+                    [[p, fmt_mean_std(tests[p]), per_seed(tests[p]), f"{seconds[p].mean():.0f}"] for p in PRECISIONS]), "",
+             f"{said}: P(bf16 > fp32) = {prob:.2f} {fmt_ci(lo, hi)}, exact Mann-Whitney p = {fmt_p(p_value)} ({len(args.seeds)} seeds "
+             "a side, the table's one comparison)."
+             + (f" With {len(args.seeds)} seeds a side the exact test cannot go below p = {fmt_p(floor)}, so it cannot tell the two "
+                "apart at 0.05 whatever they score." if floor >= 0.05 else "")]
+    value = dict(command=args.command, env_id=args.env_id, seeds=args.seeds, code_version=first["code_version"], cpu=first["cpu"],
+                 test_return={p: tests[p].tolist() for p in PRECISIONS}, train_seconds={p: seconds[p].tolist() for p in PRECISIONS},
+                 p_bf16_above_fp32=[prob, lo, hi], mann_whitney_p=p_value, verdict=said)
+    write_file(args.out, "\n".join(lines) + "\n", args.replace)
+    write_json(args.json, value, args.replace, indent=1)
+    print("\n".join(lines))
+    return value
+
+
+def check_args(args: Args):
+    if len(args.seeds) < 2 or len(set(args.seeds)) != len(args.seeds):
+        raise UserError(f"--seeds needs at least two seeds (a sample std and a test), each once, not {args.seeds}")
+    if args.workers < 1 or args.bootstrap_resamples < 1:
+        raise UserError("--workers and --bootstrap-resamples must be at least 1")
+    flags = shlex.split(args.train_flags)
+    reserved = [f for f in flags if f.split("=")[0].replace("_", "-") in RESERVED]
+    if reserved:
+        raise UserError(f"--train-flags may not set {', '.join(reserved)}: this benchmark sets those itself")
+    SameStepEnvs(args.env_id, 1, continuous=True).close()  # an unknown or discrete env, or a missing extra
+    for precision in PRECISIONS:  # the runs' own flags refused here, in one line, before any run starts
+        train_teacher_td3.check_args(train_teacher_td3.parse_with_preset(["--env-id", args.env_id, "--precision", precision, *flags]))
+    # a trial's shorter runs go to a folder of their own: the launcher would empty a folder holding another command's runs
+    args.task_dir = args.env_id + (f"__{hashlib.sha1(args.train_flags.encode()).hexdigest()[:8]}" if flags else "")
+    args.out = args.out or os.path.join("results", f"precision_{args.env_id}.md")
+    args.out, args.runs_dir = (p if os.path.isabs(p) else os.path.join(ROOT, p) for p in (args.out, args.runs_dir))
+    args.json = os.path.splitext(args.out)[0] + ".json"
+    args.command = command_line("python benchmarks/precision.py", sys.argv[1:])
+    args.replace = args.overwrite or regenerates(args.json, args.command)  # its own table by the same command, else --overwrite
+    claim([args.out, args.json], args.replace)
+
+
+if __name__ == "__main__":
+    run_command(main, parse_args(Args), check_args)
