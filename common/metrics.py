@@ -200,5 +200,7 @@ def read_episodes(run_dir: str) -> dict:
 
 def write_summary(run_dir: str, summary: dict):
     """summary.json marks a run as finished; written last, whole or not at all (a full disk leaves none), by the run's own
-    process, once."""
+    process, once. It records the process's CPU-seconds so far (user + system, every thread, start-up included; a pack's
+    whole process): a cost that a stopped process or a shared core does not inflate, as they do its wall seconds."""
+    summary = {**summary, "cpu_seconds": round(time.process_time(), 1)}
     write_file(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary, indent=2), hint="a run folder holds one run")

@@ -162,6 +162,7 @@ def run_metrics(run: Run, runs_dir: str, args, teacher_cost: int) -> dict:
                 student_env_steps=student_steps, curriculum_env_steps=extra_steps, teacher_env_steps=teacher_cost,
                 env_steps_with_teacher=student_steps + extra_steps + teacher_cost, eval_env_steps=summary.get("eval_env_steps", 0),
                 sps=summary.get("sps"), seconds=round(summary.get("seconds", float("nan")), 1),
+                cpu_seconds=summary.get("cpu_seconds", float("nan")),
                 seeds_in_process=summary.get("seeds_in_process", 1), **diagnostics(folder),
                 code_version=summary.get("code_version", "unknown"), cpu=summary.get("cpu", "unknown"))
 

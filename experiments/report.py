@@ -79,9 +79,12 @@ def header(ctx: Context, title: str) -> list:
     n = most_seeds(ctx.cells, ctx.args.seeds)
     versions = sorted({r["code_version"] for r in ctx.rows})
     cpus = sorted({r["cpu"] for r in ctx.rows})
-    packs = {}
+    packs, pack_cpu = {}, {}
     for r in ctx.rows:  # a pack's seconds once: its runs share one process
-        packs[(r["task"], r["cell"], r["seeds_in_process"], r["seconds"])] = r["seconds"]
+        key = (r["task"], r["cell"], r["seeds_in_process"], r["seconds"])
+        packs[key], pack_cpu[key] = r["seconds"], np.fmax(pack_cpu.get(key, np.nan), float(r.get("cpu_seconds", np.nan)))
+    recorded = [k for k, cpu in pack_cpu.items() if np.isfinite(cpu)]  # runs made before summaries recorded their CPU have none
+    runs_recorded = sum(np.isfinite(float(r.get("cpu_seconds", np.nan))) for r in ctx.rows)
     lines = [f"# {title}", "", f"- command: `{ctx.made['command']}`",
              f"- date: {datetime.date.today().isoformat()}, code version of this report: `{ctx.made['code_version']}`",
              f"- grid: {len(ctx.cells)} cells x {n} seeds ({', '.join(map(str, seeds))})"
@@ -89,7 +92,11 @@ def header(ctx: Context, title: str) -> list:
              + f": {len(ctx.runs)} runs, {len(ctx.rows)} finished",
              "- wall time: " + (f"{ctx.grid_seconds / 60:.1f} min for the runs this command made, {ctx.args.workers} processes at a time"
                                 if ctx.grid_seconds is not None else "not measured by this command (report written from finished runs)")
-             + f"; the runs' processes took {sum(packs.values()) / 60:.1f} process-minutes in all",
+             + f"; the runs' processes took {sum(packs.values()) / 60:.1f} process-minutes in all (wall time, a stopped or shared "
+             "process's included)"
+             + (f", and {sum(pack_cpu[k] for k in recorded) / 60:.1f} CPU-minutes (user + system)"
+                + ("" if len(recorded) == len(packs) else f" over the {runs_recorded} runs that record it")
+                if recorded else ""),
              "- every return is the raw environment return, whatever reward the learner saw; shaped, scaled, normalised or delayed "
              "rewards are never scores",
              "- ± is the sample standard deviation over seeds (ddof=1); times to solve with censored runs are bounds, given as k/n "

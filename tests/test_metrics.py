@@ -53,3 +53,15 @@ def test_episode_file_round_trip_keeps_extra_columns(tmp_path):
     log.close()
     episodes = read_episodes(str(tmp_path))
     assert episodes["return"].tolist() == [1.5] and episodes["shaped_return"].tolist() == [-3.25]
+
+
+def test_a_summary_records_its_processs_cpu_seconds(tmp_path):
+    import json
+    import time
+
+    from common.metrics import write_summary
+
+    before = time.process_time()
+    write_summary(str(tmp_path), {"seed": 1})
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seed"] == 1 and round(before, 1) <= summary["cpu_seconds"] <= round(time.process_time(), 1) + 0.1

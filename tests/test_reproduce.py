@@ -1,6 +1,8 @@
 """reproduce.py and the experiment layer: planning, a tiny grid end to end, resume, failures, the statistics, the committed
 archive (a report rewritten from it alone), what no command may destroy, the lock, stopping, and the Ray path."""
 
+import csv
+import io
 import json
 import os
 import shutil
@@ -403,6 +405,11 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run_and_an_unf
     assert (out / "student_alone.png").stat().st_size > 1000 and (out / "runs.tar.xz").exists() and (out / "values.json").exists()
     rows = (out / "runs.csv").read_text().strip().splitlines()
     assert len(rows) == 5 and rows[0].startswith("task,cell,method,seed,alpha,teacher,episodes,episodes_to_solve,solved")
+    packs = {}  # each cell's two seeds share a process: its CPU-seconds once
+    for r in csv.DictReader(io.StringIO((out / "runs.csv").read_text())):
+        assert float(r["cpu_seconds"]) > 0
+        packs[(r["cell"], r["seconds"])] = max(packs.get((r["cell"], r["seconds"]), 0.0), float(r["cpu_seconds"]))
+    assert len(packs) == 2 and f"and {sum(packs.values()) / 60:.1f} CPU-minutes (user + system)\n" in report  # all runs: no "over"
     kept = (runs / "LunarLander-v3__ppo__2k__seed1" / "episodes.csv").stat().st_mtime_ns
     shutil.rmtree(runs / "LunarLander-v3__prm__2k__seed2")
     second = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
@@ -415,6 +422,12 @@ def test_tiny_grid_end_to_end_then_resume_reruns_only_the_removed_run_and_an_unf
     third = run_script("reproduce.py", *TINY, "--runs-dir", str(runs), "--out-dir", str(out))
     assert third.returncode == 0, third.stderr
     assert "1 finished run(s) (LunarLander-v3__ppo__2k__seed2) were made by other code versions" in third.stderr  # reused, but said
+    for seed in (1, 2):  # runs made before a summary recorded its process's CPU: none counted for them, and the report says so
+        path = runs / f"LunarLander-v3__ppo__2k__seed{seed}" / "summary.json"
+        path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "cpu_seconds"}))
+    older = run_script("reproduce.py", *TINY, "--report-only", "--runs-dir", str(runs), "--out-dir", str(tmp_path / "older"))
+    assert older.returncode == 0, older.stderr
+    assert "CPU-minutes (user + system) over the 2 runs that record it" in (tmp_path / "older" / "report.md").read_text()
     # a session ends with PPO's two runs finished and PRM's not begun: their report commits them, and a fresh clone resumes from it
     shutil.rmtree(out)
     for seed in (1, 2):
