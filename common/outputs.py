@@ -91,7 +91,7 @@ def writable_dir(folder: str, what: str) -> str:
 def command_line(program: str, argv: list) -> str:
     """A command as an artefact records it: program and its flags, less --overwrite (which changes nothing of what is made),
     each flag quoted where a shell needs it (a value with spaces), so the line can be pasted to rerun it."""
-    return " ".join([program, shlex.join(arg for arg in argv if arg != "--overwrite")]).rstrip()
+    return " ".join([program, *(shlex.quote(arg) for arg in argv if arg != "--overwrite")])
 
 
 def regenerates(json_path: str, command: str) -> bool:

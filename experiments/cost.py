@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from common.cli import parse_args, run_command
 from common.outputs import claim, command_line, regenerates, write_json
-from experiments.report import unfinished
+from experiments.report import pack_key, unfinished
 from experiments.suites import ROOT, SUITE_OUT
 
 TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for today's suites
@@ -30,9 +30,9 @@ class Args:
 
 
 def pack_seconds(path: str) -> dict:
-    """{(task, cell, seeds in its process, seconds): seconds} of a runs.csv: a pack's runs share one process, counted once."""
+    """{process: its wall seconds} of a runs.csv: a pack's runs share one process, counted once (report.pack_key)."""
     with open(path, newline="") as f:
-        return {(r["task"], r["cell"], r["seeds_in_process"], r["seconds"]): float(r["seconds"]) for r in csv.DictReader(f)}
+        return {pack_key(r): float(r["seconds"]) for r in csv.DictReader(f)}
 
 
 def main(args: Args) -> dict:

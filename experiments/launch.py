@@ -20,17 +20,14 @@ from dataclasses import dataclass
 from common.cli import UserError, raise_if_stopped, warn
 from common.metrics import SUMMARY_FILE
 from common.outputs import create, open_lock
+from experiments import store
 from experiments.suites import ROOT, Run
 
 
 def is_finished(run: Run, runs_dir: str) -> bool:
     """A run is finished when it wrote its summary and was made by the same command."""
     folder = run.folder(runs_dir)
-    command_file = os.path.join(folder, "command.txt")
-    if not (os.path.exists(os.path.join(folder, SUMMARY_FILE)) and os.path.exists(command_file)):
-        return False
-    with open(command_file) as f:
-        return f.read().strip() == " ".join(run.command)
+    return os.path.exists(os.path.join(folder, SUMMARY_FILE)) and store.holds_run(folder, " ".join(run.command))
 
 
 def mark_finished(run: Run, runs_dir: str):

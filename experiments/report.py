@@ -72,6 +72,12 @@ def most_seeds(cells: list, seeds) -> int:
     return max((len(cell_seeds(cell, seeds)) for cell in cells), default=len(seeds))
 
 
+def pack_key(row: dict) -> tuple:
+    """Which process made a runs.csv row: a pack's runs share their cell, pack size and wall seconds; a run alone is its seed's."""
+    alone = int(row["seeds_in_process"]) == 1
+    return (row["task"], row["cell"], row["seeds_in_process"], row["seconds"], *([row["seed"]] if alone else []))
+
+
 def header(ctx: Context, title: str) -> list:
     """A report's opening: what made it, when, from what, the grid, how long, on what, what its statistics are; then every run
     that is missing."""
@@ -79,11 +85,13 @@ def header(ctx: Context, title: str) -> list:
     n = most_seeds(ctx.cells, ctx.args.seeds)
     versions = sorted({r["code_version"] for r in ctx.rows})
     cpus = sorted({r["cpu"] for r in ctx.rows})
-    packs, pack_cpu = {}, {}
-    for r in ctx.rows:  # a pack's seconds once: its runs share one process
-        key = (r["task"], r["cell"], r["seeds_in_process"], r["seconds"])
-        packs[key], pack_cpu[key] = r["seconds"], np.fmax(pack_cpu.get(key, np.nan), float(r.get("cpu_seconds", np.nan)))
-    recorded = [k for k, cpu in pack_cpu.items() if np.isfinite(cpu)]  # runs made before summaries recorded their CPU have none
+    packs, pack_cpu = {}, {}  # a pack's wall and CPU seconds once: its runs share one process
+    for r in ctx.rows:
+        key = pack_key(r)
+        packs[key] = r["seconds"]
+        cpu = float(r.get("cpu_seconds", np.nan))  # runs made before summaries recorded their CPU have none
+        if np.isfinite(cpu):
+            pack_cpu[key] = max(pack_cpu.get(key, 0.0), cpu)
     runs_recorded = sum(np.isfinite(float(r.get("cpu_seconds", np.nan))) for r in ctx.rows)
     lines = [f"# {title}", "", f"- command: `{ctx.made['command']}`",
              f"- date: {datetime.date.today().isoformat()}, code version of this report: `{ctx.made['code_version']}`",
@@ -94,9 +102,9 @@ def header(ctx: Context, title: str) -> list:
                                 if ctx.grid_seconds is not None else "not measured by this command (report written from finished runs)")
              + f"; the runs' processes took {sum(packs.values()) / 60:.1f} process-minutes in all (wall time, a stopped or shared "
              "process's included)"
-             + (f", and {sum(pack_cpu[k] for k in recorded) / 60:.1f} CPU-minutes (user + system)"
-                + ("" if len(recorded) == len(packs) else f" over the {runs_recorded} runs that record it")
-                if recorded else ""),
+             + (f", and {sum(pack_cpu.values()) / 60:.1f} CPU-minutes (user + system)"
+                + ("" if runs_recorded == len(ctx.rows) else f" over the {runs_recorded} runs that record it")
+                if pack_cpu else ""),
              "- every return is the raw environment return, whatever reward the learner saw; shaped, scaled, normalised or delayed "
              "rewards are never scores",
              "- ± is the sample standard deviation over seeds (ddof=1); times to solve with censored runs are bounds, given as k/n "

@@ -42,6 +42,13 @@ def archive_names(path: str) -> set:
         return {member.name.split("/")[0] for member in tar.getmembers()}
 
 
+def archive_commands(path: str) -> dict:
+    """{run folder: the command that made it} of the finished runs an archive holds (their command.txt)."""
+    with tarfile.open(path, "r:xz") as tar:
+        return {m.name[: -len("/command.txt")]: tar.extractfile(m).read().decode().strip() for m in tar.getmembers()
+                if m.isfile() and m.name.endswith("/command.txt")}
+
+
 def extract_archive(path: str) -> str:
     """The archive's runs in a new temporary folder (removed when the process ends), as a runs folder to read."""
     folder = tempfile.mkdtemp(prefix="stepscorer-runs-")
@@ -54,10 +61,20 @@ def extract_archive(path: str) -> str:
     return folder
 
 
-def restore_runs(path: str, runs_dir: str, commands: dict) -> list:
+def holds_run(folder: str, command: str) -> bool:
+    """Whether folder holds a finished run of command (the command.txt a launcher writes once a run succeeded)."""
+    try:
+        with open(os.path.join(folder, "command.txt")) as f:
+            return f.read().strip() == command
+    except OSError:
+        return False
+
+
+def restore_runs(path: str, runs_dir: str, commands: dict, over_unfinished: bool = False) -> list:
     """The runs the archive at path holds, made by the command commands names for them, whose folder runs_dir lacks: their kept
     files written there (command.txt last, which makes a run finished), so a grid resumes from its committed archive. The names
-    restored; a folder already there, even an unfinished run's, is left as it is."""
+    restored; a folder already there, even an unfinished run's, is left as it is, unless over_unfinished: then a folder with no
+    command.txt of that command (a run stopped before it finished) gets the archive's files written into it."""
     if not os.path.exists(path):
         return []
     restored = []
@@ -65,13 +82,14 @@ def restore_runs(path: str, runs_dir: str, commands: dict) -> list:
         members = {member.name: member for member in tar.getmembers() if member.isfile()}
         for name, command in sorted(commands.items()):
             held = members.get(f"{name}/command.txt")
-            if held is None or os.path.exists(os.path.join(runs_dir, name)):
+            folder = os.path.join(runs_dir, name)
+            if held is None or (os.path.exists(folder) and not (over_unfinished and not holds_run(folder, command))):
                 continue
             if tar.extractfile(held).read().decode().strip() != command:
                 continue  # made by another command: the grid runs it again
-            os.makedirs(os.path.join(runs_dir, name))
+            os.makedirs(folder, exist_ok=True)
             for kept in KEPT:
                 if f"{name}/{kept}" in members:
-                    write_file(os.path.join(runs_dir, name, kept), tar.extractfile(members[f"{name}/{kept}"]).read())
+                    write_file(os.path.join(folder, kept), tar.extractfile(members[f"{name}/{kept}"]).read(), replace=True)
             restored.append(name)
     return restored

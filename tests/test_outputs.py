@@ -432,3 +432,12 @@ def test_a_recorded_command_splits_back_into_its_flags_a_value_with_spaces_inclu
     line = command_line("python benchmarks/precision.py", argv)
     assert shlex.split(line) == ["python", "benchmarks/precision.py", *argv[:-1]]  # less --overwrite, which changes nothing made
     assert command_line("python -m experiments.cost", []) == "python -m experiments.cost"
+
+
+def test_runs_alone_with_the_same_wall_seconds_are_two_processes_and_a_packs_runs_one():
+    from experiments.report import pack_key
+
+    row = dict(task="T", cell="ppo", seeds_in_process="1", seconds="120.0")
+    assert pack_key({**row, "seed": "1"}) != pack_key({**row, "seed": "2"})  # a tally by process would have counted these once
+    packed = {**row, "seeds_in_process": "2"}
+    assert pack_key({**packed, "seed": "1"}) == pack_key({**packed, "seed": "2"})

@@ -254,10 +254,10 @@ def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_not
     (task_dir,) = (tmp_path / "runs").iterdir()  # a trial's flags: a folder of its own beside the preset's
     assert task_dir.name.startswith("Pendulum-v1__")
     for precision in ("fp32", "bf16"):
-        for seed, test_return in zip((1, 2), value["test_return"][precision], strict=True):
+        for seed, test_return, cpu in zip((1, 2), value["test_return"][precision], value["cpu_seconds"][precision], strict=True):
             summary = json.loads((task_dir / precision / f"train_teacher_td3__seed{seed}" / "summary.json").read_text())
             assert summary["args"]["precision"] == precision and summary["args"]["total_timesteps"] == 300
-            assert test_return == summary["evaluation"]["mean_return"]
+            assert test_return == summary["evaluation"]["mean_return"] and cpu == summary["cpu_seconds"] > 0
     bf16, fp32 = np.array(value["test_return"]["bf16"]), np.array(value["test_return"]["fp32"])
     assert not np.array_equal(bf16, fp32)  # bf16 rounds otherwise: two different runs compared
     prob, (low, high) = probability_of_improvement(bf16, fp32, 100)
@@ -265,9 +265,45 @@ def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_not
     table = (tmp_path / "out" / "table.md").read_text()
     for name, x in (("bf16", bf16), ("fp32", fp32)):
         assert f"| {name} | {x.mean():.1f} ± {x.std(ddof=1):.1f} |" in table
+        assert f"| {np.mean(value['cpu_seconds'][name]):.0f} |" in table
     assert "bf16 is not distinguishable from fp32" in table and "cannot go below p = 0.333" in table  # two seeds a side
     again = run_script(*argv)
     assert again.returncode == 0 and again.stdout.count("2 of 2 runs already finished; running 0") == 2, again.stderr + again.stdout
     assert (tmp_path / "out" / "table.md").read_text().split("\n")[4:] == table.split("\n")[4:]
     other = run_script(*[a if a != "2" else "3" for a in argv])  # another command's table is never overwritten
     assert other.returncode == 2 and other.stderr.startswith("error:") and (tmp_path / "out" / "table.md").read_text() == table
+    # a fresh clone: no runs folder, the committed archive only; the check resumes from it and trains nothing
+    import shutil
+
+    archive = (tmp_path / "out" / "table_runs.tar.xz").read_bytes()
+    shutil.rmtree(tmp_path / "runs")
+    fresh = run_script(*argv)
+    assert fresh.returncode == 0 and "4 finished runs restored from" in fresh.stdout, fresh.stderr + fresh.stdout
+    assert fresh.stdout.count("2 of 2 runs already finished; running 0") == 2, fresh.stdout
+    assert (tmp_path / "out" / "table.md").read_text().split("\n")[4:] == table.split("\n")[4:]
+    assert (tmp_path / "out" / "table_runs.tar.xz").read_bytes() == archive  # rewritten from the same runs: the same bytes
+    shutil.rmtree(tmp_path / "runs")  # a run stopped mid-way left its folder: the archive's finished copy wins, nothing retrains
+    (tmp_path / "runs" / task_dir.name / "bf16" / "train_teacher_td3__seed2").mkdir(parents=True)
+    (tmp_path / "runs" / task_dir.name / "bf16" / "train_teacher_td3__seed2" / "log.txt").write_text("stopped\n")
+    stale = run_script(*argv)
+    assert "4 finished runs restored" in stale.stdout and stale.stdout.count("running 0") == 2, stale.stderr + stale.stdout
+    # an archive of three of the four runs (a check stopped during bf16): the fourth alone is trained, then archived too
+    from experiments import store
+
+    shutil.rmtree(tmp_path / "runs")
+    kept = ["fp32/train_teacher_td3__seed1", "fp32/train_teacher_td3__seed2", "bf16/train_teacher_td3__seed1"]
+    path, partial = str(tmp_path / "out" / "table_runs.tar.xz"), str(tmp_path / "partial")
+    names = store.archive_commands(path)
+    assert len(store.restore_runs(path, partial, {k: names[k] for k in kept})) == 3
+    store.write_archive(path, partial, kept, replace=True)
+    resumed = run_script(*argv)
+    assert resumed.returncode == 0 and "3 finished runs restored" in resumed.stdout, resumed.stderr + resumed.stdout
+    assert "2 of 2 runs already finished; running 0" in resumed.stdout and "1 of 2 runs already finished; running 1" in resumed.stdout
+    assert json.loads((tmp_path / "out" / "table.json").read_text())["test_return"] == value["test_return"]  # one machine: bitwise
+    assert store.archive_commands(path) == names
+    archive = (tmp_path / "out" / "table_runs.tar.xz").read_bytes()
+    for written in (tmp_path / "out" / "table.md", tmp_path / "out" / "table.json"):  # stopped before its table: the archive only
+        written.unlink()
+    refused = run_script(*[a if a != "2" else "3" for a in argv])  # its seed 2 runs would be lost from the archive
+    assert refused.returncode == 2 and "holds runs of another check" in refused.stderr, refused.stderr
+    assert (tmp_path / "out" / "table_runs.tar.xz").read_bytes() == archive and not (tmp_path / "out" / "table.md").exists()
