@@ -123,7 +123,7 @@ def cpu_model() -> str:
                     break
     except OSError:
         pass
-    extensions = [x for x in ("avx", "avx2", "fma", "avx512f", "avx512_vnni", "amx_tile") if x in flags]
+    extensions = [x for x in ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile") if x in flags]
     return f"{model} [{' '.join(extensions)}]" if extensions else model
 
 
