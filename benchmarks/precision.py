@@ -6,6 +6,7 @@ stopped, so a check longer than one session resumes on a fresh clone: commit the
 
     python benchmarks/precision.py                                             # Pendulum-v1 (its 20k preset), 5 seeds
     python benchmarks/precision.py --env-id LunarLanderContinuous-v3 --seeds 1 2
+    python benchmarks/precision.py --env-id LunarLanderContinuous-v3 --seeds 1 2 --only bf16   # on a bf16 machine: its runs only
 
 bf16 runs the networks' matmuls in bfloat16 (torch.autocast; weights and Adam state stay fp32). Where the CPU has no bf16 units
 it is emulated, several times slower than fp32: that changes its cost, which the table gives, not what it computes.
@@ -20,6 +21,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -59,6 +61,9 @@ class Args:
     """resamples of P(bf16 > fp32)'s interval"""
     overwrite: bool = False
     """replace an existing --out that another command made, and its runs' archive (another check's runs are dropped from it)"""
+    only: Literal["fp32", "bf16"] | None = None
+    """train this precision's runs only, archived as usual, and write no table: a check split across machines (bf16's runs where
+    the CPU has bf16 units, emulated elsewhere at several times the cost); the same command without it then tables them all"""
 
 
 def train_command(args: Args, precision: str) -> str:
@@ -123,13 +128,16 @@ def read_runs(runs_dir: str, seeds: list) -> list:
 def main(args: Args) -> dict:
     restore(args)
     try:
-        runs = {precision: read_runs(launch(args, precision), args.seeds) for precision in PRECISIONS}
+        runs = {precision: read_runs(launch(args, precision), args.seeds) for precision in ([args.only] if args.only else PRECISIONS)}
     except BaseException:  # a stopped or failed check keeps what finished, and says why it ended
         try:
             archive_finished(args)
         except Exception as e:
             warn(f"the finished runs could not be archived ({e}); they are in {os.path.join(args.runs_dir, args.task_dir)}")
         raise
+    if args.only:
+        print(f"the {args.only} runs are finished and archived in {os.path.relpath(args.archive, ROOT)}; no table (--only)")
+        return {}
     tests = {p: np.array([s["evaluation"]["mean_return"] for s in runs[p]]) for p in PRECISIONS}
     seconds = {p: np.array([s["train_seconds"] for s in runs[p]]) for p in PRECISIONS}
     cpu_seconds = {p: np.array([s.get("cpu_seconds", np.nan) for s in runs[p]]) for p in PRECISIONS}  # runs before 912c943: none
@@ -183,7 +191,8 @@ def check_args(args: Args):
     args.json, args.archive = (os.path.splitext(args.out)[0] + suffix for suffix in (".json", "_runs.tar.xz"))
     args.command = command_line("python benchmarks/precision.py", sys.argv[1:])
     args.replace = args.overwrite or regenerates(args.json, args.command)  # its own table by the same command, else --overwrite
-    claim([args.out, args.json], args.replace)
+    if not args.only:  # --only writes no table
+        claim([args.out, args.json], args.replace)
     args.run_commands = run_commands(args)
     held = store.archive_commands(args.archive) if os.path.exists(args.archive) else {}
     if not args.overwrite and any(args.run_commands.get(name) != command for name, command in held.items()):

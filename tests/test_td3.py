@@ -307,3 +307,27 @@ def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_not
     refused = run_script(*[a if a != "2" else "3" for a in argv])  # its seed 2 runs would be lost from the archive
     assert refused.returncode == 2 and "holds runs of another check" in refused.stderr, refused.stderr
     assert (tmp_path / "out" / "table_runs.tar.xz").read_bytes() == archive and not (tmp_path / "out" / "table.md").exists()
+
+
+@pytest.mark.slow
+def test_the_precision_check_split_across_machines_tables_the_runs_each_made(tmp_path):
+    from experiments import store
+    from tests.helpers import run_script
+
+    tiny = ("--total-timesteps 300 --learning-starts 150 --hidden-sizes 8 8 --batch-size 16 --eval-interval 300 --eval-episodes 1 "
+            "--test-episodes 2")
+    argv = ["benchmarks/precision.py", "--seeds", "1", "2", f"--train-flags={tiny}", "--runs-dir", str(tmp_path / "runs"),
+            "--out", str(tmp_path / "out" / "table.md"), "--bootstrap-resamples", "100"]
+    only = run_script(*argv, "--only", "bf16")  # the bf16 machine: its runs only, archived, no table
+    assert only.returncode == 0 and "no table (--only)" in only.stdout, only.stderr + only.stdout
+    archive = str(tmp_path / "out" / "table_runs.tar.xz")
+    assert sorted(store.archive_commands(archive)) == ["bf16/train_teacher_td3__seed1", "bf16/train_teacher_td3__seed2"]
+    assert not (tmp_path / "out" / "table.md").exists() and not (tmp_path / "out" / "table.json").exists()
+    import shutil
+
+    shutil.rmtree(tmp_path / "runs")  # another machine: the committed archive only; it trains fp32's runs and tables all four
+    rest = run_script(*argv)
+    assert rest.returncode == 0 and "2 finished runs restored" in rest.stdout, rest.stderr + rest.stdout
+    assert "0 of 2 runs already finished; running 2" in rest.stdout and "2 of 2 runs already finished; running 0" in rest.stdout
+    value = json.loads((tmp_path / "out" / "table.json").read_text())
+    assert len(value["test_return"]["fp32"]) == len(value["test_return"]["bf16"]) == 2 and len(store.archive_commands(archive)) == 4
