@@ -18,7 +18,8 @@ from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
-from experiments.suites import METHODS, ROOT, SUITE_TASKS, base_cells, cell_seeds, plan_cells, suite_home, task_threshold
+from experiments.suites import (FIELD_STEPS, METHODS, ROOT, SPEED_ENVS, SUITE_TASKS, base_cells, cell_seeds, plan_cells,
+                               suite_home, task_threshold)
 from experiments.tables import fmt_stats, fmt_comparison, fmt_p
 
 
@@ -78,6 +79,27 @@ def pack_key(row: dict) -> tuple:
     return (row["task"], row["cell"], row["seeds_in_process"], row["seconds"], *([row["seed"]] if alone else []))
 
 
+def budget_line(ctx: Context) -> list:
+    """Why a suite's students run fewer steps than its field's: the grid's cost at both budgets, from the PPO cost per env step
+    that results/speed_envs.json measured (one seed a process, no evaluation: the runs' own cost, above, is what they took)."""
+    if ctx.args.suite not in FIELD_STEPS or not os.path.exists(os.path.join(ROOT, SPEED_ENVS)):
+        return []
+    field_steps, hours = FIELD_STEPS[ctx.args.suite]
+    with open(os.path.join(ROOT, SPEED_ENVS)) as f:
+        measured = json.load(f)["headline"]
+    per_step = {t.env_id: measured[t.env_id]["ppo_cpu_per_1k"] / 1000 for t in SUITE_TASKS[ctx.args.suite]}
+    steps = ctx.runs[0].cell.steps
+
+    def cpu_hours(budget: int) -> float:
+        return sum(per_step[run.cell.task.env_id] * budget for run in ctx.runs) / 3600
+
+    return [f"- budget: {steps:,} env steps a student run, not the field's {field_steps:,}: at the PPO cost per env step "
+            f"`{SPEED_ENVS[:-5]}.md` measured ({', '.join(f'{k} {v * 1e6:.0f} CPU-us' for k, v in per_step.items())}), this grid's "
+            f"{len(ctx.runs)} runs would take {cpu_hours(field_steps):.1f} CPU-hours at {field_steps:,} ({cpu_hours(field_steps) / 2:.1f} "
+            f"h of 2-core wall time), {cpu_hours(steps):.1f} at {steps:,} ({cpu_hours(steps) / 2:.1f} h), and the suite is to fit in "
+            f"about {hours} h"]
+
+
 def header(ctx: Context, title: str) -> list:
     """A report's opening: what made it, when, from what, the grid, how long, on what, what its statistics are; then every run
     that is missing."""
@@ -121,7 +143,7 @@ def header(ctx: Context, title: str) -> list:
              f"p {n} runs against {n} can give is {fmt_p(smallest_p(n, n))}; a pair whose adjusted p is 0.05 or "
              "more is 'not distinguishable'; per-seed values are listed in increasing seed order",
              "- the runs were made by code version(s) " + ", ".join(f"`{v}`" for v in versions) + " on CPU(s) " + ", ".join(cpus)
-             + " (runs are bitwise reproducible on one CPU model, not across models: float kernels differ)"]
+             + " (runs are bitwise reproducible on one CPU model, not across models: float kernels differ)", *budget_line(ctx)]
     finished = {(r["task"], r["cell"], r["seed"]) for r in ctx.rows}
     missing = [run for run in ctx.runs if (run.cell.task.name, run.cell.key, run.seed) not in finished]
     if missing:

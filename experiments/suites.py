@@ -115,6 +115,9 @@ SUITE_METHODS = {"paper": DEFAULT_METHODS,
                  "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"),
                  "mujoco": ("ppo", "prm", "pbrs", "hurl", "kickstart", "bc")}
 SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
+# a suite whose budget is below its field's: the field's, and the 2-core wall hours the suite is to fit in (its report says both)
+FIELD_STEPS = {"mujoco": (1_000_000, 6)}
+SPEED_ENVS = "results/speed_envs.json"  # the measured per-step cost a budget is chosen from
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
              "controls": "results/controls", "tuning": "results/tuning", "minigrid": "results/minigrid", "mujoco": "results/mujoco"}
 

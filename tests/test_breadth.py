@@ -106,6 +106,12 @@ def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(su
     assert "## The student alone, ranked" in report and "## Across the tasks" in report
     for task in suites.SUITE_TASKS[suite]:
         assert f"`{suites.mid_teacher(task)}`" in report and f"| {task.name} | {suites.method_label('prm', task)}, mid teacher |" in report
+    if suite == "mujoco":  # the budget's reason: the grid's cost at the field's steps, from the per-step cost measured
+        with open(os.path.join(suites.ROOT, suites.SPEED_ENVS)) as f:
+            measured = json.load(f)["headline"]
+        runs, (field_steps, _) = suites.plan_runs(args), suites.FIELD_STEPS["mujoco"]
+        hours = sum(measured[run.cell.task.env_id]["ppo_cpu_per_1k"] * field_steps / 1000 for run in runs) / 3600
+        assert f"this grid's {len(runs)} runs would take {hours:.1f} CPU-hours at {field_steps:,}" in report
 
 
 def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teacher_1(tmp_path, monkeypatch, capsys):
