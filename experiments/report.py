@@ -93,11 +93,11 @@ def budget_line(ctx: Context) -> list:
     def cpu_hours(budget: int) -> float:
         return sum(per_step[run.cell.task.env_id] * budget for run in ctx.runs) / 3600
 
+    costs = ", ".join(f"{k} {v * 1e6:.0f} CPU-us" for k, v in per_step.items())
     return [f"- budget: {steps:,} env steps a student run, not the field's {field_steps:,}: at the PPO cost per env step "
-            f"`{SPEED_ENVS[:-5]}.md` measured ({', '.join(f'{k} {v * 1e6:.0f} CPU-us' for k, v in per_step.items())}), this grid's "
-            f"{len(ctx.runs)} runs would take {cpu_hours(field_steps):.1f} CPU-hours at {field_steps:,} ({cpu_hours(field_steps) / 2:.1f} "
-            f"h of 2-core wall time), {cpu_hours(steps):.1f} at {steps:,} ({cpu_hours(steps) / 2:.1f} h), and the suite is to fit in "
-            f"about {hours} h"]
+            f"`{SPEED_ENVS[:-5]}.md` measured ({costs}; one seed a process, no evaluation), this grid's {len(ctx.runs)} runs would "
+            f"take {cpu_hours(field_steps):.1f} CPU-hours at {field_steps:,} ({cpu_hours(field_steps) / 2:.1f} h of 2-core wall time), "
+            f"{cpu_hours(steps):.1f} at {steps:,} ({cpu_hours(steps) / 2:.1f} h), and the suite is to fit in about {hours} h"]
 
 
 def header(ctx: Context, title: str) -> list:
