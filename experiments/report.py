@@ -88,10 +88,10 @@ def budget_line(ctx: Context) -> list:
     with open(os.path.join(ROOT, SPEED_ENVS)) as f:
         measured = json.load(f)["headline"]
     per_step = {t.env_id: measured[t.env_id]["ppo_cpu_per_1k"] / 1000 for t in SUITE_TASKS[ctx.args.suite]}
-    steps = ctx.runs[0].cell.steps
+    steps, grid_hours_a_step = ctx.runs[0].cell.steps, sum(per_step[run.cell.task.env_id] for run in ctx.runs) / 3600
 
     def cpu_hours(budget: int) -> float:
-        return sum(per_step[run.cell.task.env_id] * budget for run in ctx.runs) / 3600
+        return grid_hours_a_step * budget
 
     costs = ", ".join(f"{k} {v * 1e6:.0f} CPU-us" for k, v in per_step.items())
     return [f"- budget: {steps:,} env steps a student run, not the field's {field_steps:,}: at the PPO cost per env step "

@@ -237,6 +237,14 @@ def test_one_seed_is_bit_for_bit_the_td3_teacher_the_code_before_td3_packs_made(
     assert all(np.array_equal(now[c], then[c]) for c in then)
 
 
+def tiny_precision_check(tmp_path) -> list:
+    """benchmarks/precision.py's argv for a check of two seeds of tiny Pendulum teachers, its runs and table under tmp_path."""
+    tiny = ("--total-timesteps 300 --learning-starts 150 --hidden-sizes 8 8 --batch-size 16 --eval-interval 300 --eval-episodes 1 "
+            "--test-episodes 2")
+    return ["benchmarks/precision.py", "--seeds", "1", "2", f"--train-flags={tiny}", "--runs-dir", str(tmp_path / "runs"),
+            "--out", str(tmp_path / "out" / "table.md"), "--bootstrap-resamples", "100"]
+
+
 @pytest.mark.slow
 def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_nothing(tmp_path):
     import numpy as np
@@ -244,10 +252,7 @@ def test_the_precision_check_tabulates_each_runs_own_test_and_a_rerun_trains_not
     from experiments.stats import probability_of_improvement
     from tests.helpers import run_script
 
-    tiny = ("--total-timesteps 300 --learning-starts 150 --hidden-sizes 8 8 --batch-size 16 --eval-interval 300 --eval-episodes 1 "
-            "--test-episodes 2")
-    argv = ["benchmarks/precision.py", "--seeds", "1", "2", f"--train-flags={tiny}", "--runs-dir", str(tmp_path / "runs"),
-            "--out", str(tmp_path / "out" / "table.md"), "--bootstrap-resamples", "100"]
+    argv = tiny_precision_check(tmp_path)
     first = run_script(*argv)
     assert first.returncode == 0, first.stderr + first.stdout
     value = json.loads((tmp_path / "out" / "table.json").read_text())
@@ -314,10 +319,7 @@ def test_the_precision_check_split_across_machines_tables_the_runs_each_made(tmp
     from experiments import store
     from tests.helpers import run_script
 
-    tiny = ("--total-timesteps 300 --learning-starts 150 --hidden-sizes 8 8 --batch-size 16 --eval-interval 300 --eval-episodes 1 "
-            "--test-episodes 2")
-    argv = ["benchmarks/precision.py", "--seeds", "1", "2", f"--train-flags={tiny}", "--runs-dir", str(tmp_path / "runs"),
-            "--out", str(tmp_path / "out" / "table.md"), "--bootstrap-resamples", "100"]
+    argv = tiny_precision_check(tmp_path)
     only = run_script(*argv, "--only", "bf16")  # the bf16 machine: its runs only, archived, no table
     assert only.returncode == 0 and "no table (--only)" in only.stdout, only.stderr + only.stdout
     archive = str(tmp_path / "out" / "table_runs.tar.xz")
