@@ -169,22 +169,35 @@ def stop_runs(procs, grace: float = 15.0):
             proc.wait()
 
 
+def reap(running: dict, runs_dir: str, on_done):
+    """End the jobs whose processes have exited: their runs marked finished or reported failed."""
+    for proc in [p for p in running if p.poll() is not None]:
+        end_job(running.pop(proc), proc.returncode, runs_dir, on_done)
+
+
 def run_processes(jobs: list, args, on_done):
     """Run the jobs as processes, --workers at a time. A stop (Ctrl-C, SIGTERM) starts no more jobs and stops
-    the running ones within seconds; finished runs are kept."""
-    queue, running = list(jobs), {}
+    the running ones within seconds; finished runs are kept, those that ended while the grid was suspended too.
+    SIGUSR1 drains the grid: no more jobs start, the running ones finish and are marked, and the grid ends."""
+    queue, running, drain = list(jobs), {}, []
+    previous = signal.signal(signal.SIGUSR1, lambda signum, frame: drain.append(signum))
     try:
-        while queue or running:
+        while (queue and not drain) or running:
             raise_if_stopped()
-            while queue and len(running) < args.workers:
+            while queue and not drain and len(running) < args.workers:
                 job = queue.pop(0)
                 running[start_job(job, args.runs_dir)] = job
-            for proc in [p for p in running if p.poll() is not None]:
-                end_job(running.pop(proc), proc.returncode, args.runs_dir, on_done)
+            reap(running, args.runs_dir, on_done)
             on_done(None, None, None)
             time.sleep(0.2)
     finally:
+        reap(running, args.runs_dir, on_done)
         stop_runs(list(running))
+        for proc in [p for p in running if p.returncode == 0]:  # ended on its own during the grace
+            end_job(running.pop(proc), 0, args.runs_dir, on_done)
+        signal.signal(signal.SIGUSR1, previous)
+    if queue:
+        print(f"drained: {sum(len(job.runs) for job in queue)} run(s) not started; the same command runs them", flush=True)
 
 
 class Progress:

@@ -585,11 +585,11 @@ def test_grid_on_a_local_ray_cluster_gathers_the_episode_files(tmp_path, ray_add
 LONG = ["--methods", "ppo", "--seeds", "1", "2", "3", "--total-timesteps", "2000000", "--workers", "2", "--seeds-per-process", "1"]
 
 
-def start_grid(tmp_path, *extra):
+def start_grid(tmp_path, *extra, grid=LONG):
     import signal
 
     # a shell's background jobs inherit SIGINT ignored; a user's Ctrl-C arrives with it at its default
-    return subprocess.Popen([sys.executable, "reproduce.py", *LONG, *extra, "--runs-dir", str(tmp_path / "runs"),
+    return subprocess.Popen([sys.executable, "reproduce.py", *grid, *extra, "--runs-dir", str(tmp_path / "runs"),
                              "--out-dir", str(tmp_path / "out")], cwd=suites.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
@@ -624,6 +624,46 @@ def test_a_second_grid_is_refused_and_one_signal_stops_the_grid_and_its_runs(tmp
         assert "stopped; finished runs are kept" in stderr and "Traceback" not in stderr
         assert wait_for(lambda: not run_pids(tmp_path / "runs"), 10), "runs outlived their grid"
         assert not (tmp_path / "runs" / "LunarLander-v3__ppo__2000k__seed3").exists()  # the queued run never started
+    finally:
+        grid.kill()
+
+
+SHORT = ["--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "20000", "--workers", "1", "--seeds-per-process", "1",
+         "--bootstrap-resamples", "100"]
+
+
+@pytest.mark.slow
+def test_a_drained_grid_starts_no_more_runs_and_marks_the_running_one_finished(tmp_path):
+    import signal
+
+    grid = start_grid(tmp_path, grid=SHORT)
+    try:
+        assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
+        grid.send_signal(signal.SIGUSR1)
+        stdout, stderr = grid.communicate(timeout=600)
+        assert grid.returncode == 0, stderr
+        assert "drained: 1 run(s) not started; the same command runs them" in stdout
+        assert (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed1" / "command.txt").exists()  # marked: is_finished holds
+        assert not (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed2").exists()  # the queued run never started
+    finally:
+        grid.kill()
+
+
+@pytest.mark.slow
+def test_a_run_that_ends_while_its_grid_is_suspended_is_marked_when_the_grid_is_stopped(tmp_path):
+    import signal
+
+    grid = start_grid(tmp_path, grid=SHORT)
+    try:
+        assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
+        grid.send_signal(signal.SIGSTOP)
+        assert wait_for(lambda: not run_pids(tmp_path / "runs"), 600), "the run did not end"
+        grid.send_signal(signal.SIGTERM)
+        grid.send_signal(signal.SIGCONT)
+        stdout, stderr = grid.communicate(timeout=60)
+        assert grid.returncode == 130 and "stopped; finished runs are kept" in stderr, stderr
+        assert (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed1" / "command.txt").exists(), stdout + stderr
+        assert not (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed2").exists()
     finally:
         grid.kill()
 
