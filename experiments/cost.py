@@ -18,7 +18,8 @@ from common.outputs import claim, command_line, regenerates, write_json
 from experiments.report import pack_key, unfinished
 from experiments.suites import ROOT, SUITE_OUT
 
-TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for today's suites
+TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for the suites it was filed against
+TARGET_SUITES = ("paper", "sparse", "teacher", "continuous", "controls", "tuning")  # those suites; MiniGrid's and MuJoCo's came after
 
 
 @dataclass
@@ -36,7 +37,7 @@ def pack_seconds(path: str) -> dict:
 
 
 def main(args: Args) -> dict:
-    suites, every, running = {}, {}, {}
+    suites, every, targeted, running = {}, {}, {}, {}
     for suite, folder in SUITE_OUT.items():
         for path in glob.glob(os.path.join(ROOT, folder, "runs.csv")):
             packs = pack_seconds(path)
@@ -45,8 +46,11 @@ def main(args: Args) -> dict:
             else:
                 suites[suite] = round(sum(packs.values()) / 60, 1)
                 every.update(packs)
+                if suite in TARGET_SUITES:
+                    targeted.update(packs)
     value = dict(command=args.command, suites=suites, process_minutes=round(sum(every.values()) / 60, 1),
-                 summed_over_reports=round(sum(suites.values()), 1), target_process_minutes=TARGET_PROCESS_MINUTES,
+                 summed_over_reports=round(sum(suites.values()), 1), target_suites=", ".join(TARGET_SUITES),
+                 target_suites_process_minutes=round(sum(targeted.values()) / 60, 1), target_process_minutes=TARGET_PROCESS_MINUTES,
                  unfinished_suites=running)
     write_json(args.out, value, args.replace, indent=1)
     print(f"{value['process_minutes']} process-minutes, each run counted once ({value['summed_over_reports']} summed over the reports)")

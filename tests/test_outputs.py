@@ -421,6 +421,8 @@ def test_the_instruments_cost_is_what_the_committed_runs_give(tmp_path, capsys):
     committed = json.load(open(os.path.join(ROOT, "results", "cost.json")))
     assert {k: v for k, v in made.items() if k != "command"} == {k: v for k, v in committed.items() if k != "command"}
     assert made["process_minutes"] < made["summed_over_reports"]  # a cell two suites share is counted once
+    assert made["target_suites_process_minutes"] <= made["process_minutes"]
+    assert made["target_suites_process_minutes"] >= max(made["suites"][s] for s in made["target_suites"].split(", "))
 
 
 def test_a_recorded_command_splits_back_into_its_flags_a_value_with_spaces_included():
