@@ -18,8 +18,8 @@ from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
-from experiments.suites import (FIELD_STEPS, METHODS, ROOT, SPEED_ENVS, SUITE_TASKS, base_cells, cell_seeds, plan_cells,
-                               suite_home, task_threshold)
+from experiments.suites import (FIELD_STEPS, METHODS, ROOT, SPEED_ENVS, SUITE_LEFT_OUT, SUITE_TASKS, base_cells, cell_seeds,
+                               plan_cells, suite_home, task_threshold)
 from experiments.tables import fmt_stats, fmt_comparison, fmt_p
 
 
@@ -143,7 +143,8 @@ def header(ctx: Context, title: str) -> list:
              f"p {n} runs against {n} can give is {fmt_p(smallest_p(n, n))}; a pair whose adjusted p is 0.05 or "
              "more is 'not distinguishable'; per-seed values are listed in increasing seed order",
              "- the runs were made by code version(s) " + ", ".join(f"`{v}`" for v in versions) + " on CPU(s) " + ", ".join(cpus)
-             + " (runs are bitwise reproducible on one CPU model, not across models: float kernels differ)", *budget_line(ctx)]
+             + " (runs are bitwise reproducible on one CPU model, not across models: float kernels differ)", *budget_line(ctx),
+             *[f"- left out: {METHODS[m].label} ({why})" for m, why in SUITE_LEFT_OUT.get(ctx.args.suite, {}).items()]]
     finished = {(r["task"], r["cell"], r["seed"]) for r in ctx.rows}
     missing = [run for run in ctx.runs if (run.cell.task.name, run.cell.key, run.seed) not in finished]
     if missing:

@@ -114,6 +114,8 @@ SUITE_METHODS = {"paper": DEFAULT_METHODS,
                  "tuning": ("ppo", "prm", "pbrs", "kickstart", "qdagger", "jsrl", "hurl", "bc", "jsrl-random", "sb3-ppo"),
                  "minigrid": ("ppo", "prm", "pbrs", "kickstart", "hurl", "bc", "jsrl-random"),
                  "mujoco": ("ppo", "prm", "pbrs", "hurl", "kickstart", "bc")}
+# a method the suite's question calls for that it does not run, and why (its report names it)
+SUITE_LEFT_OUT = {"mujoco": {"jsrl-random": "ppo_jsrl.py and dqn_jsrl.py act on discrete actions; there is no continuous JSRL script"}}
 SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
 # a suite whose budget is below its field's: the field's, and the 2-core wall hours the suite is to fit in (its report says both)
 FIELD_STEPS = {"mujoco": (1_000_000, 6)}

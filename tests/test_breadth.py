@@ -112,6 +112,7 @@ def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(su
         runs, (field_steps, _) = suites.plan_runs(args), suites.FIELD_STEPS["mujoco"]
         hours = sum(measured[run.cell.task.env_id]["ppo_cpu_per_1k"] * field_steps / 1000 for run in runs) / 3600
         assert f"this grid's {len(runs)} runs would take {hours:.1f} CPU-hours at {field_steps:,}" in report
+        assert f"- left out: {suites.METHODS['jsrl-random'].label} (" in report  # the method it cannot run, named
 
 
 def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teacher_1(tmp_path, monkeypatch, capsys):
