@@ -18,6 +18,10 @@ class RunError(Exception):
     """A run that went wrong while running (a non-finite loss, weight or reward): shown as one line, exit 1."""
 
 
+class GridDrained(Exception):
+    """A grid drained by SIGUSR1 ended with runs it never started: shown as one line, exit 75 (EX_TEMPFAIL: run it again)."""
+
+
 def exit_with_error(message: str, code: int = 2):
     print(f"error: {message}", file=sys.stderr)
     raise SystemExit(code)
@@ -121,6 +125,19 @@ def stop_requested() -> bool:
     return _stop_requested
 
 
+# SIGUSR1 asks a grid to drain (start nothing more, let the running finish); any command records it and goes on.
+_drain_requested = False
+
+
+def _request_drain(signum, frame):
+    global _drain_requested
+    _drain_requested = True
+
+
+def drain_requested() -> bool:
+    return _drain_requested
+
+
 def raise_if_stopped():
     """At a safe point of a loop: unwind as a stop if a signal asked for one."""
     if _stop_requested:
@@ -132,6 +149,7 @@ def run_command(main, args, check_args=None, stopped_message: str = "stopped"):
     stop (Ctrl-C, or SIGTERM as from kill or a scheduler) each end in one line, not a traceback; a stop
     unwinds, so logs are flushed and closed."""
     signal.signal(signal.SIGTERM, _request_stop)
+    signal.signal(signal.SIGUSR1, _request_drain)  # never its default, which would kill the process wherever it is
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # leave an inherited "ignore" as it is
         signal.signal(signal.SIGINT, _request_stop)
     np.seterr(over="ignore", invalid="ignore")  # no warning lines: check_finite stops a run on such values, in one line
@@ -143,6 +161,8 @@ def run_command(main, args, check_args=None, stopped_message: str = "stopped"):
         exit_with_error(str(e))
     except RunError as e:
         exit_with_error(str(e), 1)
+    except GridDrained as e:
+        exit_with_error(str(e), 75)
     except OSError as e:  # a full disk, a read-only or vanished folder: what and where, in one line
         exit_with_error(f"{e.strerror or type(e).__name__}: {e.filename or e}", 1)
     except KeyboardInterrupt:

@@ -20,6 +20,7 @@ from experiments.suites import ROOT, SUITE_OUT
 
 TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for the suites it was filed against
 TARGET_SUITES = ("paper", "sparse", "teacher", "continuous", "controls", "tuning")  # those suites; MiniGrid's and MuJoCo's came after
+assert set(TARGET_SUITES) <= set(SUITE_OUT)
 
 
 @dataclass
@@ -50,7 +51,9 @@ def main(args: Args) -> dict:
                     targeted.update(packs)
     value = dict(command=args.command, suites=suites, process_minutes=round(sum(every.values()) / 60, 1),
                  summed_over_reports=round(sum(suites.values()), 1), target_suites=", ".join(TARGET_SUITES),
-                 target_suites_process_minutes=round(sum(targeted.values()) / 60, 1), target_process_minutes=TARGET_PROCESS_MINUTES,
+                 target_suites_process_minutes=round(sum(targeted.values()) / 60, 1),
+                 target_suites_unfinished=", ".join(s for s in TARGET_SUITES if s not in suites) or "none",
+                 target_process_minutes=TARGET_PROCESS_MINUTES,
                  unfinished_suites=running)
     write_json(args.out, value, args.replace, indent=1)
     print(f"{value['process_minutes']} process-minutes, each run counted once ({value['summed_over_reports']} summed over the reports)")

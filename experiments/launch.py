@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import dataclass
 
-from common.cli import UserError, raise_if_stopped, warn
+from common.cli import GridDrained, UserError, drain_requested, raise_if_stopped, warn
 from common.metrics import SUMMARY_FILE
 from common.outputs import create, open_lock
 from experiments import store
@@ -169,35 +169,31 @@ def stop_runs(procs, grace: float = 15.0):
             proc.wait()
 
 
-def reap(running: dict, runs_dir: str, on_done):
-    """End the jobs whose processes have exited: their runs marked finished or reported failed."""
-    for proc in [p for p in running if p.poll() is not None]:
-        end_job(running.pop(proc), proc.returncode, runs_dir, on_done)
-
-
 def run_processes(jobs: list, args, on_done):
     """Run the jobs as processes, --workers at a time. A stop (Ctrl-C, SIGTERM) starts no more jobs and stops
-    the running ones within seconds; finished runs are kept, those that ended while the grid was suspended too.
-    SIGUSR1 drains the grid: no more jobs start, the running ones finish and are marked, and the grid ends."""
-    queue, running, drain = list(jobs), {}, []
-    previous = signal.signal(signal.SIGUSR1, lambda signum, frame: drain.append(signum))
+    the running ones within seconds; finished runs are kept, those that ended while the grid was suspended or during the
+    stop's grace too. SIGUSR1 drains the grid: no more jobs start, the running ones finish and are marked, and it ends."""
+    queue, running = list(jobs), {}
     try:
-        while (queue and not drain) or running:
+        while (queue and not drain_requested()) or running:
             raise_if_stopped()
-            while queue and not drain and len(running) < args.workers:
+            while queue and not drain_requested() and len(running) < args.workers:
                 job = queue.pop(0)
                 running[start_job(job, args.runs_dir)] = job
-            reap(running, args.runs_dir, on_done)
+            for proc in [p for p in running if p.poll() is not None]:
+                end_job(running.pop(proc), proc.returncode, args.runs_dir, on_done)
             on_done(None, None, None)
             time.sleep(0.2)
     finally:
-        reap(running, args.runs_dir, on_done)
         stop_runs(list(running))
-        for proc in [p for p in running if p.returncode == 0]:  # ended on its own during the grace
+        for proc in [p for p in running if p.returncode == 0]:  # it had ended on its own: kept; the stopped ones are not failures
             end_job(running.pop(proc), 0, args.runs_dir, on_done)
-        signal.signal(signal.SIGUSR1, previous)
-    if queue:
-        print(f"drained: {sum(len(job.runs) for job in queue)} run(s) not started; the same command runs them", flush=True)
+
+
+def drained_error(runs: list, runs_dir: str) -> GridDrained:
+    """What a drained grid ends with: how many of its runs it never finished, and that its own command resumes them."""
+    left = sum(not is_finished(run, runs_dir) for run in runs)
+    return GridDrained(f"drained: {left} of {len(runs)} runs not finished; the same command runs them")
 
 
 class Progress:
@@ -300,9 +296,13 @@ def main(args: Args):
     finally:
         lock.release()
     for run in runs:
-        print(f"{run.folder(args.runs_dir)}: {'failed' if any(name == run.name for name, _ in failed) else 'finished'}")
+        state = ("failed" if any(name == run.name for name, _ in failed) else "finished" if is_finished(run, args.runs_dir)
+                 else "not started")
+        print(f"{run.folder(args.runs_dir)}: {state}")
     if failed:
         raise RunError(f"{len(failed)} of {len(runs)} runs failed; their logs say why")
+    if drain_requested() and not all(is_finished(run, args.runs_dir) for run in runs):
+        raise drained_error(runs, args.runs_dir)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ from experiments import store
 from experiments.collect import run_metrics, teacher_info, write_runs_csv
 from experiments.launch import is_finished
 from experiments.stats import Family, smallest_p
-from experiments.suites import (FIELD_STEPS, METHODS, ROOT, SPEED_ENVS, SUITE_LEFT_OUT, SUITE_TASKS, base_cells, cell_seeds,
-                               plan_cells, suite_home, task_threshold)
+from experiments.suites import (FIELD_STEPS, METHODS, ROOT, SPEED_ENVS, SUITE_HOURS, SUITE_LEFT_OUT, SUITE_TASKS, base_cells,
+                               cell_seeds, plan_cells, suite_home, task_threshold)
 from experiments.tables import fmt_stats, fmt_comparison, fmt_p
 
 
@@ -82,6 +82,8 @@ def pack_key(row: dict) -> tuple:
 def budget_line(ctx: Context) -> list:
     """Why a suite's students run fewer steps than its field's: the grid's cost at both budgets, from the PPO cost per env step
     that results/speed_envs.json measured (one seed a process, no evaluation: the runs' own cost, above, is what they took)."""
+    if ctx.args.suite in SUITE_HOURS:
+        return own_budget_line(ctx, SUITE_HOURS[ctx.args.suite])
     if ctx.args.suite not in FIELD_STEPS or not os.path.exists(os.path.join(ROOT, SPEED_ENVS)):
         return []
     field_steps, hours = FIELD_STEPS[ctx.args.suite]
@@ -98,6 +100,24 @@ def budget_line(ctx: Context) -> list:
             f"`{SPEED_ENVS[:-5]}.md` measured ({costs}; one seed a process, no evaluation), this grid's {len(ctx.runs)} runs would "
             f"take {cpu_hours(field_steps):.1f} CPU-hours at {field_steps:,} ({cpu_hours(field_steps) / 2:.1f} h of 2-core wall time), "
             f"{cpu_hours(steps):.1f} at {steps:,} ({cpu_hours(steps) / 2:.1f} h), and the suite is to fit in about {hours} h"]
+
+
+def own_budget_line(ctx: Context, hours: float) -> list:
+    """A suite at the default budget: what its whole grid costs at it, from the CPU seconds an env step its own finished runs
+    took (evaluations included; a pack's CPU shared by its seeds), beside the hours the suite is to fit in."""
+    cpu, steps = {}, {}
+    for r in ctx.rows:
+        if np.isfinite(float(r.get("cpu_seconds", np.nan))):
+            key = pack_key(r)
+            cpu[key] = float(r["cpu_seconds"])
+            steps[key] = steps.get(key, 0) + int(float(r["student_env_steps"]))
+    if not cpu:
+        return []
+    per_step, budget = sum(cpu.values()) / sum(steps.values()), ctx.runs[0].cell.steps
+    grid_hours = per_step * budget * len(ctx.runs) / 3600
+    return [f"- budget: {budget:,} env steps a student run: at the {per_step * 1e6:.0f} CPU-us an env step its runs that record their "
+            f"CPU took ({len(cpu)} processes; evaluations included), this grid's {len(ctx.runs)} runs take {grid_hours:.1f} CPU-hours "
+            f"({grid_hours / 2:.1f} h of 2-core wall time), and the suite is to fit in about {hours} h"]
 
 
 def header(ctx: Context, title: str) -> list:

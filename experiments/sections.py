@@ -7,7 +7,7 @@ import numpy as np
 from experiments.collect import LATE_EVALUATIONS, teacher_info
 from experiments.plots import plot_curves, plot_student_alone
 from experiments.stats import iqm_with_ci
-from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, shipped_teacher, task_threshold
+from experiments.suites import EVAL_INTERVAL, EVAL_WINDOW, SUITE_TASKS, TEACHER_TARGET, shipped_teacher, task_threshold
 from experiments.tables import fmt_mean_std, fmt_rate, fmt_solve, fmt_teacher_cost, fmt_teacher_test, per_seed, table
 
 
@@ -55,10 +55,17 @@ def teachers(ctx) -> list:
             ctx.values[f"teacher:{task.name}:{path}"] = fmt_teacher_test(t, d)
     if not rows:
         return []
+    target, short = TEACHER_TARGET.get(ctx.args.suite), []
+    for task in tasks if target is not None else ():
+        t = ctx.teachers.get(shipped_teacher(task))
+        if t is not None and t["solved_rate"] is not None and t["solved_rate"] < target:
+            short.append(f"{task.name}'s solves {fmt_rate(t['solved_rate'])} after {t['train_steps']:,} training env steps")
     return ["## The tasks and their teachers", "",
             "Each teacher was tested greedily on its own disjoint-seed episodes; its solved rate is against the env's reward_threshold "
             "(– where the env has none); its cost is every env step it took: training, validation and test.", "",
-            *table(["task", "solved at", "teacher", "teacher's test return", "solved rate", "teacher's env steps", "made by"], rows)]
+            *table(["task", "solved at", "teacher", "teacher's test return", "solved rate", "teacher's env steps", "made by"], rows),
+            *(["", f"Short of the solved rate of {target:.2f} this suite asks of a strong teacher on held-out seeds: "
+                   + "; ".join(short) + " (the budget its command gives)."] if short else [])]
 
 
 def teacher_rows(ctx, cells: list, width: int) -> list:

@@ -116,9 +116,12 @@ SUITE_METHODS = {"paper": DEFAULT_METHODS,
                  "mujoco": ("ppo", "prm", "pbrs", "hurl", "kickstart", "bc")}
 # a method the suite's question calls for that it does not run, and why (its report names it)
 SUITE_LEFT_OUT = {"mujoco": {"jsrl-random": "ppo_jsrl.py and dqn_jsrl.py act on discrete actions; there is no continuous JSRL script"}}
+# the solved rate on held-out seeds a suite asks of its strong teachers; its report names each teacher short of it
+TEACHER_TARGET = {"minigrid": 0.9}
 SUITE_STEPS = {"mujoco": 300_000}  # the student's env steps a run, if not 200k: chosen from results/speed_envs.md (see its report)
 # a suite whose budget is below its field's: the field's, and the 2-core wall hours the suite is to fit in (its report says both)
 FIELD_STEPS = {"mujoco": (1_000_000, 6)}
+SUITE_HOURS = {"minigrid": 6}  # a suite at its default budget: the 2-core wall hours it is to fit in (its report gives its own cost)
 SPEED_ENVS = "results/speed_envs.json"  # the measured per-step cost a budget is chosen from
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
              "controls": "results/controls", "tuning": "results/tuning", "minigrid": "results/minigrid", "mujoco": "results/mujoco"}

@@ -98,6 +98,7 @@ def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(su
     if suite == "minigrid":  # CI's time: two of its tasks, PRM at alpha 1 only (the plan's own test checks every cell)
         monkeypatch.setitem(suites.SUITE_TASKS, "minigrid", suites.SUITE_TASKS["minigrid"][:2])
         monkeypatch.setattr(suites, "SPARSE_ALPHAS", ())
+        monkeypatch.setitem(suites.TEACHER_TARGET, "minigrid", 1.01)  # above every teacher: each is named short of it
     args = reproduce.Args(suite=suite, methods=("ppo", "prm"), seeds=(1, 2), total_timesteps=1024, workers=2, seeds_per_process=2,
                           runs_dir=str(tmp_path / "runs"), out_dir=str(tmp_path / "out"), bootstrap_resamples=100)
     rows = reproduce.main(args)
@@ -113,6 +114,16 @@ def test_a_tiny_suite_ranks_its_students_and_sets_the_mid_teacher_beside_them(su
         hours = sum(measured[run.cell.task.env_id]["ppo_cpu_per_1k"] * field_steps / 1000 for run in runs) / 3600
         assert f"this grid's {len(runs)} runs would take {hours:.1f} CPU-hours at {field_steps:,}" in report
         assert f"- left out: {suites.METHODS['jsrl-random'].label} (" in report  # the issue's method it cannot run, named
+    else:  # its cost at its own budget, from its runs' CPU seconds an env step (a pack's CPU once), and its teachers short of target
+        import csv
+
+        with open(tmp_path / "out" / "runs.csv", newline="") as f:
+            packs = {(r["cell"], r["task"], r["seeds_in_process"], r["seconds"]): r for r in csv.DictReader(f)}
+        cpu, steps = sum(float(r["cpu_seconds"]) for r in packs.values()), sum(int(r["student_env_steps"]) * 2 for r in packs.values())
+        hours = cpu / steps * 1024 * len(suites.plan_runs(args)) / 3600
+        assert f"this grid's {len(rows)} runs take {hours:.1f} CPU-hours" in report, report.splitlines()[11]
+        for task in suites.SUITE_TASKS["minigrid"]:
+            assert f"{task.name}'s solves 1.00 after" in report.split("Short of the solved rate of 1.01")[1].splitlines()[0]
 
 
 def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teacher_1(tmp_path, monkeypatch, capsys):
@@ -137,3 +148,8 @@ def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teache
     rows = families.aggregate_rows({"MountainCar-v0": scores, "Acrobot-v1": {}}, 200, values, "sparse")
     assert [r[0] for r in rows] == [suites.METHODS["prm"].label, suites.METHODS["ppo"].label]  # the highest IQM first
     assert values["sparse:ppo"].startswith("0.50 [") and values["sparse:prm"].startswith("0.95 [")
+
+
+def test_a_method_a_suite_names_left_out_is_a_method_it_does_not_run():
+    for suite, left_out in suites.SUITE_LEFT_OUT.items():
+        assert set(left_out) <= set(suites.METHODS) and not set(left_out) & set(suites.SUITE_METHODS[suite]), suite

@@ -640,9 +640,8 @@ def test_a_drained_grid_starts_no_more_runs_and_marks_the_running_one_finished(t
     try:
         assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
         grid.send_signal(signal.SIGUSR1)
-        stdout, stderr = grid.communicate(timeout=600)
-        assert grid.returncode == 0, stderr
-        assert "drained: 1 run(s) not started; the same command runs them" in stdout
+        _, stderr = grid.communicate(timeout=600)
+        assert grid.returncode == 75 and "error: drained: 1 of 2 runs not finished; the same command runs them" in stderr, stderr
         assert (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed1" / "command.txt").exists()  # marked: is_finished holds
         assert not (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed2").exists()  # the queued run never started
     finally:
