@@ -18,7 +18,7 @@ from common.outputs import claim, command_line, regenerates, write_file, write_j
 from experiments.baselines import load as random_returns
 from experiments.report import unfinished as report_unfinished
 from experiments.stats import aggregate_iqm
-from experiments.suites import METHODS, ROOT, SUITE_OUT, SUITE_STEPS, SUITE_TASKS, Cell, shipped_teacher
+from experiments.suites import METHODS, ROOT, SUITE_OUT, SUITE_STEPS, SUITE_TASKS, Cell, method_label, shipped_teacher
 from experiments.tables import table
 
 # each family's tasks, and the suite whose runs score them (a task two suites share is scored from the first)
@@ -78,6 +78,9 @@ def task_scores(suite: str, task, random: dict, runs: list | None = None) -> dic
     return scores
 
 
+TASKS = {task.name: task for tasks in SUITE_TASKS.values() for task in tasks}
+
+
 def aggregate_rows(by_task: dict, resamples: int, values: dict, prefix: str) -> list:
     """A row for each method run on every task of by_task ({task: {method: scores}}): its IQM and interval, its runs."""
     tasks = [t for t, s in by_task.items() if s]
@@ -87,7 +90,9 @@ def aggregate_rows(by_task: dict, resamples: int, values: dict, prefix: str) -> 
         scores = [by_task[t][method] for t in tasks]
         iqm, (low, high) = aggregate_iqm(scores, resamples)
         values[f"{prefix}:{method}"] = f"{iqm:.2f} [{low:.2f}, {high:.2f}]"
-        rows.append((iqm, [METHODS[method].label, values[f"{prefix}:{method}"], sum(len(s) for s in scores),
+        labels = {method_label(method, TASKS[t]) for t in tasks}  # a continuous family's own names (Q(s, mu(s))); a mixed one's
+        label = labels.pop() if len(labels) == 1 else METHODS[method].label
+        rows.append((iqm, [label, values[f"{prefix}:{method}"], sum(len(s) for s in scores),
                            ", ".join(f"{np.median(s):.2f}" for s in scores)]))
     return [row for _, row in sorted(rows, key=lambda r: -r[0])]  # the highest IQM first
 

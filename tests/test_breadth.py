@@ -5,6 +5,7 @@ import importlib.util
 import json
 import os
 
+import numpy as np
 import pytest
 
 import reproduce
@@ -153,3 +154,12 @@ def test_the_families_score_a_run_from_the_random_policy_0_to_the_shipped_teache
 def test_a_method_a_suite_names_left_out_is_a_method_it_does_not_run():
     for suite, left_out in suites.SUITE_LEFT_OUT.items():
         assert set(left_out) <= set(suites.METHODS) and not set(left_out) & set(suites.SUITE_METHODS[suite]), suite
+
+
+def test_a_continuous_familys_rows_carry_the_continuous_names_a_mixed_ones_the_discrete():
+    from experiments import families
+
+    scores = np.linspace(0.0, 1.0, 5)
+    continuous = families.aggregate_rows({"Hopper-v5": {"prm": scores}, "HalfCheetah-v5": {"prm": scores}}, 100, {}, "c")
+    mixed = families.aggregate_rows({"Hopper-v5": {"prm": scores}, "LunarLander-v3": {"prm": scores}}, 100, {}, "m")
+    assert continuous[0][0] == suites.CONTINUOUS_LABELS["prm"] and mixed[0][0] == suites.METHODS["prm"].label
