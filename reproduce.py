@@ -25,11 +25,11 @@ from typing import Literal
 
 from common.checkpoint import provenance
 from common import cli
-from common.cli import RunError, UserError, check_flags, drain_requested, parse_args, run_command
+from common.cli import RunError, UserError, check_flags, parse_args, run_command
 from common.outputs import writable_dir
 from common.env import make_env
 from experiments import continuous, readme, sections, store, studies
-from experiments.launch import GridLock, drained_error, is_finished, run_grid
+from experiments.launch import GridLock, raise_if_drained, run_grid
 from experiments.report import grid_of, may_replace, unfinished, write_report
 from experiments.suites import (CONTINUOUS_RUNNABLE, METHODS, ROOT, SEEDS, SUITE_OUT, SUITE_TASKS, plan_cells,
                                 plan_runs, resolve_suite, suite_home, task_threshold)
@@ -200,8 +200,8 @@ def main(args: Args):
     if failed:
         raise RunError(f"{len(failed)} of {len(runs)} runs failed ({', '.join(name for name, _ in failed[:3])}"
                        f"{', ...' if len(failed) > 3 else ''}); the report lists them, their logs say why")
-    if not args.report_only and drain_requested() and not all(is_finished(run, args.runs_dir) for run in runs):
-        raise drained_error(runs, args.runs_dir)
+    if not args.report_only:
+        raise_if_drained(runs, args.runs_dir)
     return rows
 
 

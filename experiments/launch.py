@@ -190,10 +190,11 @@ def run_processes(jobs: list, args, on_done):
             end_job(running.pop(proc), 0, args.runs_dir, on_done)
 
 
-def drained_error(runs: list, runs_dir: str) -> GridDrained:
-    """What a drained grid ends with: how many of its runs it never finished, and that its own command resumes them."""
+def raise_if_drained(runs: list, runs_dir: str):
+    """A grid drained before all its runs finished ends with how many it left, and that its own command resumes them."""
     left = sum(not is_finished(run, runs_dir) for run in runs)
-    return GridDrained(f"drained: {left} of {len(runs)} runs not finished; the same command runs them")
+    if drain_requested() and left:
+        raise GridDrained(f"drained: {left} of {len(runs)} runs not finished; the same command runs them")
 
 
 class Progress:
@@ -301,8 +302,7 @@ def main(args: Args):
         print(f"{run.folder(args.runs_dir)}: {state}")
     if failed:
         raise RunError(f"{len(failed)} of {len(runs)} runs failed; their logs say why")
-    if drain_requested() and not all(is_finished(run, args.runs_dir) for run in runs):
-        raise drained_error(runs, args.runs_dir)
+    raise_if_drained(runs, args.runs_dir)
 
 
 if __name__ == "__main__":

@@ -79,6 +79,12 @@ def pack_key(row: dict) -> tuple:
     return (row["task"], row["cell"], row["seeds_in_process"], row["seconds"], *([row["seed"]] if alone else []))
 
 
+def pack_cpu_seconds(rows: list) -> dict:
+    """{process: its CPU seconds} of the rows that record them (runs made before summaries recorded their CPU have none); a
+    pack's runs share one process, each row carrying the whole process's."""
+    return {pack_key(r): float(r["cpu_seconds"]) for r in rows if np.isfinite(float(r.get("cpu_seconds", np.nan)))}
+
+
 def budget_line(ctx: Context) -> list:
     """Why a suite's students run fewer steps than its field's: the grid's cost at both budgets, from the PPO cost per env step
     that results/speed_envs.json measured (one seed a process, no evaluation: the runs' own cost, above, is what they took)."""
@@ -105,12 +111,10 @@ def budget_line(ctx: Context) -> list:
 def own_budget_line(ctx: Context, hours: float) -> list:
     """A suite at the default budget: what its whole grid costs at it, from the CPU seconds an env step its own finished runs
     took (evaluations included; a pack's CPU shared by its seeds), beside the hours the suite is to fit in."""
-    cpu, steps = {}, {}
+    cpu, steps = pack_cpu_seconds(ctx.rows), {}
     for r in ctx.rows:
-        if np.isfinite(float(r.get("cpu_seconds", np.nan))):
-            key = pack_key(r)
-            cpu[key] = float(r["cpu_seconds"])
-            steps[key] = steps.get(key, 0) + int(float(r["student_env_steps"]))
+        if pack_key(r) in cpu:
+            steps[pack_key(r)] = steps.get(pack_key(r), 0) + int(float(r["student_env_steps"]))
     if not cpu:
         return []
     per_step, budget = sum(cpu.values()) / sum(steps.values()), ctx.runs[0].cell.steps
@@ -127,13 +131,8 @@ def header(ctx: Context, title: str) -> list:
     n = most_seeds(ctx.cells, ctx.args.seeds)
     versions = sorted({r["code_version"] for r in ctx.rows})
     cpus = sorted({r["cpu"] for r in ctx.rows})
-    packs, pack_cpu = {}, {}  # a pack's wall and CPU seconds once: its runs share one process
-    for r in ctx.rows:
-        key = pack_key(r)
-        packs[key] = r["seconds"]
-        cpu = float(r.get("cpu_seconds", np.nan))  # runs made before summaries recorded their CPU have none
-        if np.isfinite(cpu):
-            pack_cpu[key] = max(pack_cpu.get(key, 0.0), cpu)
+    packs = {pack_key(r): r["seconds"] for r in ctx.rows}  # a pack's wall and CPU seconds once: its runs share one process
+    pack_cpu = pack_cpu_seconds(ctx.rows)
     runs_recorded = sum(np.isfinite(float(r.get("cpu_seconds", np.nan))) for r in ctx.rows)
     lines = [f"# {title}", "", f"- command: `{ctx.made['command']}`",
              f"- date: {datetime.date.today().isoformat()}, code version of this report: `{ctx.made['code_version']}`",

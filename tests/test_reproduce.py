@@ -1,6 +1,7 @@
 """reproduce.py and the experiment layer: planning, a tiny grid end to end, resume, failures, the statistics, the committed
 archive (a report rewritten from it alone), what no command may destroy, the lock, stopping, and the Ray path."""
 
+import contextlib
 import csv
 import io
 import json
@@ -632,29 +633,33 @@ SHORT = ["--methods", "ppo", "--seeds", "1", "2", "--total-timesteps", "20000", 
          "--bootstrap-resamples", "100"]
 
 
+@contextlib.contextmanager
+def short_grid_running_its_first_run(tmp_path):
+    grid = start_grid(tmp_path, grid=SHORT)
+    try:
+        assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
+        yield grid
+    finally:
+        grid.kill()
+
+
 @pytest.mark.slow
 def test_a_drained_grid_starts_no_more_runs_and_marks_the_running_one_finished(tmp_path):
     import signal
 
-    grid = start_grid(tmp_path, grid=SHORT)
-    try:
-        assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
+    with short_grid_running_its_first_run(tmp_path) as grid:
         grid.send_signal(signal.SIGUSR1)
         _, stderr = grid.communicate(timeout=600)
         assert grid.returncode == 75 and "error: drained: 1 of 2 runs not finished; the same command runs them" in stderr, stderr
         assert (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed1" / "command.txt").exists()  # marked: is_finished holds
         assert not (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed2").exists()  # the queued run never started
-    finally:
-        grid.kill()
 
 
 @pytest.mark.slow
 def test_a_run_that_ends_while_its_grid_is_suspended_is_marked_when_the_grid_is_stopped(tmp_path):
     import signal
 
-    grid = start_grid(tmp_path, grid=SHORT)
-    try:
-        assert wait_for(lambda: len(run_pids(tmp_path / "runs")) == 1), "the grid did not start its run"
+    with short_grid_running_its_first_run(tmp_path) as grid:
         grid.send_signal(signal.SIGSTOP)
         assert wait_for(lambda: not run_pids(tmp_path / "runs"), 600), "the run did not end"
         grid.send_signal(signal.SIGTERM)
@@ -663,8 +668,6 @@ def test_a_run_that_ends_while_its_grid_is_suspended_is_marked_when_the_grid_is_
         assert grid.returncode == 130 and "stopped; finished runs are kept" in stderr, stderr
         assert (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed1" / "command.txt").exists(), stdout + stderr
         assert not (tmp_path / "runs" / "LunarLander-v3__ppo__20k__seed2").exists()
-    finally:
-        grid.kill()
 
 
 @pytest.mark.slow
