@@ -1,5 +1,6 @@
-"""What the whole instrument costs: the process-minutes of every suite's runs, each run counted once (a cell two suites share
-ran once), from the committed runs.csv files; written to results/cost.json, which README's cost line is generated from.
+"""What the whole instrument costs: the process-minutes of every suite's runs and of the studies a suite's command made into
+a folder of their own (suites.STUDY_OUT), each run counted once (a cell two suites share ran once), from the committed runs.csv
+files; written to results/cost.json, which README's cost line is generated from.
 
     python -m experiments.cost
 
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 from common.cli import parse_args, run_command
 from common.outputs import claim, command_line, regenerates, write_json
 from experiments.report import pack_key, unfinished
-from experiments.suites import ROOT, SUITE_OUT
+from experiments.suites import ROOT, STUDY_OUT, SUITE_OUT
 
 TARGET_PROCESS_MINUTES = 300  # the speed issue's goal for the suites it was filed against
 TARGET_SUITES = ("paper", "sparse", "teacher", "continuous", "controls", "tuning")  # those suites; MiniGrid's and MuJoCo's came after
@@ -39,7 +40,7 @@ def pack_seconds(path: str) -> dict:
 
 def main(args: Args) -> dict:
     suites, every, targeted, running = {}, {}, {}, {}
-    for suite, folder in SUITE_OUT.items():
+    for suite, folder in {**SUITE_OUT, **STUDY_OUT}.items():
         for path in glob.glob(os.path.join(ROOT, folder, "runs.csv")):
             packs = pack_seconds(path)
             if unfinished(os.path.join(ROOT, folder)):  # counted once its grid has finished: its runs so far apart

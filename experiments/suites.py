@@ -125,6 +125,8 @@ SUITE_HOURS = {"minigrid": 6}  # a suite at its default budget: the 2-core wall 
 SPEED_ENVS = "results/speed_envs.json"  # the measured per-step cost a budget is chosen from
 SUITE_OUT = {"paper": "results/paper", "sparse": "results/sparse", "teacher": "results/teacher_study", "continuous": "results/continuous",
              "controls": "results/controls", "tuning": "results/tuning", "minigrid": "results/minigrid", "mujoco": "results/mujoco"}
+# Studies a suite's command made with other --methods into a folder of their own (the command is in each report's header)
+STUDY_OUT = {"sparse_peers": "results/sparse_peers"}
 
 # The teacher study (LunarLander): rungs of teachers/ladder (one DQN run's snapshots, tested; bad, weak, near the paper's
 # 75% solved rate) beside the shipped teacher, every teacher-using method with each; PRM's alpha swept with the shipped

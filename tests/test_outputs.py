@@ -425,6 +425,17 @@ def test_the_instruments_cost_is_what_the_committed_runs_give(tmp_path, capsys):
     assert made["target_suites_process_minutes"] >= max(made["suites"][s] for s in made["target_suites"].split(", "))
 
 
+def test_a_study_the_cost_counts_beside_the_suites_is_a_suites_command_into_its_own_folder():
+    from experiments.suites import STUDY_OUT, SUITE_OUT
+
+    for study, folder in STUDY_OUT.items():
+        assert study not in SUITE_OUT and folder not in SUITE_OUT.values(), study  # else its runs would count twice
+        with open(os.path.join(ROOT, folder, "report.md")) as f:
+            command = next(line for line in f if line.startswith("- command: "))
+        assert "python reproduce.py --suite " in command and f"--out-dir {folder} " in command, command
+        assert os.path.exists(os.path.join(ROOT, folder, "runs.csv")), folder
+
+
 def test_a_recorded_command_splits_back_into_its_flags_a_value_with_spaces_included():
     import shlex
 
