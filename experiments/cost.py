@@ -55,6 +55,7 @@ def main(args: Args) -> dict:
                  target_suites_process_minutes=round(sum(targeted.values()) / 60, 1),
                  target_suites_unfinished=", ".join(s for s in TARGET_SUITES if s not in suites) or "none",
                  target_process_minutes=TARGET_PROCESS_MINUTES,
+                 studies_beside=", ".join(STUDY_OUT) or "none",
                  unfinished_suites=running)
     write_json(args.out, value, args.replace, indent=1)
     print(f"{value['process_minutes']} process-minutes, each run counted once ({value['summed_over_reports']} summed over the reports)")
