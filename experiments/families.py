@@ -21,6 +21,7 @@ from experiments.stats import aggregate_iqm
 from experiments.suites import METHODS, ROOT, SUITE_OUT, SUITE_STEPS, SUITE_TASKS, Cell, method_label, shipped_teacher
 from experiments.tables import table
 
+TASKS = {task.name: task for tasks in SUITE_TASKS.values() for task in tasks}  # every suite's tasks by name
 # each family's tasks, and the suite whose runs score them (a task two suites share is scored from the first)
 FAMILIES = {"dense": ("paper", "continuous"), "sparse": ("sparse", "minigrid"), "mujoco": ("mujoco",)}
 
@@ -76,9 +77,6 @@ def task_scores(suite: str, task, random: dict, runs: list | None = None) -> dic
         if finals:
             scores[method] = (np.asarray(finals) - random[task.env_id]) / (teacher - random[task.env_id])
     return scores
-
-
-TASKS = {task.name: task for tasks in SUITE_TASKS.values() for task in tasks}
 
 
 def aggregate_rows(by_task: dict, resamples: int, values: dict, prefix: str) -> list:

@@ -113,8 +113,8 @@ def own_budget_line(ctx: Context, hours: float) -> list:
     took (evaluations included; a pack's CPU shared by its seeds), beside the hours the suite is to fit in."""
     cpu, steps = pack_cpu_seconds(ctx.rows), {}
     for r in ctx.rows:
-        if pack_key(r) in cpu:
-            steps[pack_key(r)] = steps.get(pack_key(r), 0) + int(float(r["student_env_steps"]))
+        if (key := pack_key(r)) in cpu:
+            steps[key] = steps.get(key, 0) + int(float(r["student_env_steps"]))
     if not cpu:
         return []
     per_step, budget = sum(cpu.values()) / sum(steps.values()), ctx.runs[0].cell.steps
@@ -133,7 +133,7 @@ def header(ctx: Context, title: str) -> list:
     cpus = sorted({r["cpu"] for r in ctx.rows})
     packs = {pack_key(r): r["seconds"] for r in ctx.rows}  # a pack's wall and CPU seconds once: its runs share one process
     pack_cpu = pack_cpu_seconds(ctx.rows)
-    runs_recorded = sum(np.isfinite(float(r.get("cpu_seconds", np.nan))) for r in ctx.rows)
+    runs_recorded = sum(pack_key(r) in pack_cpu for r in ctx.rows)  # a pack's rows record its CPU together, or none does
     lines = [f"# {title}", "", f"- command: `{ctx.made['command']}`",
              f"- date: {datetime.date.today().isoformat()}, code version of this report: `{ctx.made['code_version']}`",
              f"- grid: {len(ctx.cells)} cells x {n} seeds ({', '.join(map(str, seeds))})"
