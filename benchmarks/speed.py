@@ -8,6 +8,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite continuous   # SB3 PPO vs ppo_continuous.py on LunarLanderContinuous-v3
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
     python benchmarks/speed.py --suite td3 --total-timesteps 40000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
+    python benchmarks/speed.py --suite td3_floor   # the matrix products of one TD3 step alone, fp32 and bf16: the fastest a step can be
     python benchmarks/speed.py --suite seeds   # seed-steps per CPU-second with 1, 5 and 10 seeds a process (--seeds)
     python benchmarks/speed.py --suite envs    # MiniGrid and MuJoCo: the env alone, PPO against SB3's, the teacher (.[minigrid,mujoco])
 """
@@ -53,17 +54,21 @@ SUITES = {
             ("SB3 DQN", ["benchmarks/sb3_peers.py", "--algo", "dqn"]),
             ("train_teacher.py", ["train_teacher.py", "--test-episodes", "10"]),
             # the same work as plain SB3 DQN but for 10 episodes: one validation, at the end (it always validates at the end)
-            ("train_teacher.py, validating once", ["train_teacher.py", "--test-episodes", "10", "--eval-interval", "1000000000"])],
+            ("train_teacher.py, validating once", ["train_teacher.py", "--test-episodes", "10", "--eval-interval", "1000000000"]),
+            # several teachers a process (--seeds): each seed a run of its own, one batched gradient step for all; its rate is
+            # the seeds' steps a second, against one SB3 run's
+            ("train_teacher.py, 5 teachers a process", ["train_teacher.py", "--test-episodes", "10"], 5)],
 }
 
 
 @dataclass
 class Args:
-    suite: Literal["ppo", "methods", "continuous", "dqn", "td3", "seeds", "envs"] = "ppo"
+    suite: Literal["ppo", "methods", "continuous", "dqn", "td3", "td3_floor", "seeds", "envs"] = "ppo"
     """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl), continuous
     (SB3 PPO, ppo_continuous on LunarLanderContinuous), dqn (SB3 DQN with and without validation, train_teacher), td3 (SB3
-    TD3, train_teacher_td3), seeds (ppo_baseline, ppo_prm and ppo_continuous with 1, 5 and 10 seeds a process) or envs (the
-    MiniGrid and MuJoCo tasks: the env alone, our PPO against SB3's, the task's teacher script; --total-timesteps is PPO's)"""
+    TD3, train_teacher_td3), td3_floor (the matrix products of one TD3 step alone, fp32 and bf16), seeds (ppo_baseline,
+    ppo_prm and ppo_continuous with 1, 5 and 10 seeds a process) or envs (the MiniGrid and MuJoCo tasks: the env alone, our
+    PPO against SB3's, the task's teacher script; --total-timesteps is PPO's)"""
     total_timesteps: int = 200_000
     """environment steps of every run"""
     seed: int = 42
@@ -182,6 +187,75 @@ def seeds_suite(args: Args, scratch: str) -> list:
     return lines, headline
 
 
+# The td3_floor suite: the matrix products a TD3 step cannot do without, each timed alone on its own shapes (torch.mm, one
+# thread), summed. A layer of in -> out on a batch of B is a forward (B, in) @ (in, out), a weight gradient (out, B) @ (B, in) and,
+# where something upstream needs it, an input gradient (B, out) @ (out, in). Each step: the target actor and both target critics
+# forward, both critics forward and backward (no gradient of their data inputs); every policy_frequency-th step the actor forward,
+# one critic forward and its input gradients down to the action, the actor's backward. Bias, activations, Adam and the env are left
+# out, so no implementation of the same step at this batch and these widths is faster than the floor.
+def td3_step_products(obs_dim: int, act_dim: int, hidden: tuple, batch: int, policy_frequency: int) -> list:
+    """[(m, k, n, times a step)] of the products above: an (m, k) @ (k, n) product, counted per step (a fraction for the actor's)."""
+    actor = list(zip((obs_dim, *hidden), (*hidden, act_dim)))
+    critic = list(zip((obs_dim + act_dim, *hidden), (*hidden, 1)))
+
+    def forward(layers, times):
+        return [(batch, i, o, times) for i, o in layers]
+
+    def input_grads(layers, times, first_too):
+        return [(batch, o, i, times) for k, (i, o) in enumerate(layers) if k or first_too]
+
+    def weight_grads(layers, times):
+        return [(o, batch, i, times) for i, o in layers]
+
+    delay = 1 / policy_frequency
+    return (forward(actor, 1) + forward(critic, 2) + forward(critic, 2) + input_grads(critic, 2, False) + weight_grads(critic, 2)
+            + forward(actor, delay) + forward(critic, delay) + input_grads(critic, delay, True) + input_grads(actor, delay, False)
+            + weight_grads(actor, delay))
+
+
+def time_product(m: int, k: int, n: int, dtype, repeats: int) -> float:
+    """Median seconds of one (m, k) @ (k, n) in dtype, over repeats blocks of 50."""
+    import statistics
+    import time
+
+    import torch
+
+    a, b = torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)
+    for _ in range(20):
+        torch.mm(a, b)
+    blocks = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(50):
+            torch.mm(a, b)
+        blocks.append((time.perf_counter() - start) / 50)
+    return statistics.median(blocks)
+
+
+def td3_floor_suite(args: Args) -> tuple:
+    """The matrix products of one TD3 step alone, at train_teacher_td3.py's defaults, in fp32 and bf16: their seconds, FLOP rate
+    and the steps a second they allow."""
+    import torch
+
+    torch.set_num_threads(1)
+    spec = dict(obs_dim=8, act_dim=2, hidden=(400, 300), batch=256, policy_frequency=2)  # LunarLanderContinuous-v3, rl-zoo's preset
+    products = td3_step_products(**spec)
+    flops = sum(2 * m * k * n * times for m, k, n, times in products)
+    lines = [f"Suite td3_floor: the matrix products of one train_teacher_td3.py step on LunarLanderContinuous-v3 (observation 8, "
+             f"action 2, hidden {spec['hidden'][0]}-{spec['hidden'][1]}, batch {spec['batch']}, "
+             f"the actor's update every {spec['policy_frequency']} steps), each timed alone (torch.mm, one thread, median of "
+             f"{args.repeats} blocks of 50), summed: "
+             f"{len(products)} products, {flops / 1e6:.0f} MFLOP a step. No implementation of this step is faster than its "
+             "products.", "",
+             "| precision | products' ms a step | GFLOP/s | floor: steps a second |", "|---|---|---|---|"]
+    headline = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        seconds = sum(time_product(m, k, n, dtype, args.repeats) * times for m, k, n, times in products)
+        headline[name] = dict(ms_a_step=seconds * 1e3, gflops=flops / seconds / 1e9, floor_sps=1 / seconds)
+        lines.append(f"| {name} | {seconds * 1e3:.2f} | {flops / seconds / 1e9:.0f} | {1 / seconds:.0f} |")
+    return lines, headline
+
+
 # The envs suite: each task's training script (MuJoCo at CleanRL's ppo_continuous_action settings) and teacher script. A
 # teacher's cost a training step is the difference of two runs, of 1,000 random steps and of that plus the listed steps (start-up,
 # the random steps, its validation and test episodes cancel out).
@@ -269,25 +343,33 @@ def within_repeat_ratios(results: dict, label: str, peer_label: str) -> list:
 def main(args: Args):
     import statistics
 
+    if args.suite == "td3_floor":
+        lines, headline = td3_floor_suite(args)
+        return write(lines, args, headline)
     if args.suite in ("seeds", "envs"):
         with tempfile.TemporaryDirectory() as scratch:
             lines, headline = (seeds_suite if args.suite == "seeds" else envs_suite)(args, scratch)
         return write(lines, args, headline)
     entries = SUITES[args.suite]
-    results = {label: [] for label, _ in entries}
+    results = {label: [] for label, *_ in entries}
     with tempfile.TemporaryDirectory() as scratch:
         for repeat in range(args.repeats):
-            for i, (label, command) in enumerate(entries):
-                result = measure(command, args, scratch, f"{i}_{repeat}")
+            for i, (label, command, *seeds) in enumerate(entries):
+                result = measure(command, args, scratch, f"{i}_{repeat}", *seeds)
+                if seeds:  # a pack's summary has each seed's steps a second
+                    result["sps"] *= seeds[0]
                 results[label].append(result)
                 print(f"{label:<22} run {repeat + 1}: {result['sps']:>6} SPS, peak {result['peak_mb']:.0f} MB", flush=True)
     peer_label = entries[0][0]
+    packs = [f"{label}: seeds {args.seed}..{args.seed + seeds[0] - 1}, each {args.total_timesteps:,} steps, its SPS theirs summed"
+             for label, _, *seeds in entries if seeds]
     lines = [f"Suite {args.suite}: {args.total_timesteps:,} steps, seed {args.seed}, {args.repeats} run(s) each, one thread a process",
+             *(["", *packs] if packs else []),
              "", "Each ratio is taken within one repeat (the scripts ran back to back); the headline is the median of those ratios.", "",
              f"| script | SPS per repeat | ratio to {peer_label}, median of repeats | ratio per repeat | peak memory MB (max) |",
              "|---|---|---|---|---|"]
     headline = {}
-    for label, _ in entries:
+    for label, *_ in entries:
         ratios = within_repeat_ratios(results, label, peer_label)
         peak = max(r["peak_mb"] for r in results[label])
         headline[label] = dict(ratio=statistics.median(ratios), against=peer_label, peak_mb=peak)

@@ -118,15 +118,36 @@ for _task in MINIGRID_TASKS:
                      disable_env_checker=True)
 
 
+class IntDiscrete(gym.spaces.Discrete):
+    """Discrete whose contains answers a plain int with two comparisons. Gymnasium's path for an int (np.iinfo, a cast,
+    np.can_cast) costs ~3 us, which LunarLander's step pays in its action check: a few percent of the env's own step. The
+    answer is the same for every input; anything but an int goes to Gymnasium's."""
+
+    def __init__(self, space: gym.spaces.Discrete):
+        super().__init__(int(space.n), start=int(space.start), dtype=space.dtype)
+        self._np_random = space._np_random  # its sampling stream carries over, seeded or not
+        info = np.iinfo(self.dtype)
+        self._low, self._high = max(int(space.start), int(info.min)), min(int(space.start) + int(space.n) - 1, int(info.max))
+
+    def contains(self, x) -> bool:
+        if type(x) is int:
+            return self._low <= x <= self._high
+        return super().contains(x)
+
+
 def make_env(env_id: str, **kwargs) -> gym.Env:
     """gym.make, with a one-line UserError for an env whose package is not installed: MuJoCo's (this project's extra), MiniGrid's
-    (make_flat_minigrid), or another (Box2D's, say: gym's own message, first line)."""
+    (make_flat_minigrid), or another (Box2D's, say: gym's own message, first line). A Discrete action space becomes an
+    IntDiscrete (the same space, its int check fast)."""
     try:
-        return gym.make(env_id, **kwargs)
+        env = gym.make(env_id, **kwargs)
     except gym.error.DependencyNotInstalled as e:
         if str(gym.spec(env_id).entry_point).startswith("gymnasium.envs.mujoco"):
             raise UserError(f"{env_id} needs MuJoCo: pip install -e .[{MUJOCO_EXTRA}]") from None
         raise UserError(f"{env_id}: {str(e).strip().splitlines()[0]}") from None
+    if type(env.unwrapped.action_space) is gym.spaces.Discrete:
+        env.unwrapped.action_space = IntDiscrete(env.unwrapped.action_space)
+    return env
 
 
 class SameStepEnvs:

@@ -7,7 +7,7 @@ import pickle
 import numpy as np
 import pytest
 
-from common.env import MINIGRID_SUCCESS, SameStepEnvs
+from common.env import MINIGRID_SUCCESS, IntDiscrete, SameStepEnvs, make_env
 from tests.helpers import ROOT, run_script
 
 # a script run with one module made unimportable, as on a machine without the extra
@@ -120,3 +120,36 @@ def test_another_missing_package_is_refused_in_one_line_in_gymnasiums_words(tmp_
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: LunarLander-v3: ") and "Box2D" in lines[0]
     assert "mujoco" not in lines[0].lower() and not os.listdir(tmp_path)
+
+
+@pytest.mark.parametrize("n, start, dtype", [(4, 0, np.int64), (3, -1, np.int64), (5, 2, np.int32), (2, 0, np.int8)])
+def test_int_discrete_answers_contains_as_gymnasiums_discrete_does(n, start, dtype):
+    import gymnasium as gym
+
+    theirs = gym.spaces.Discrete(n, start=start, dtype=dtype)
+    ours = IntDiscrete(theirs)
+    values = [*range(-300, 300), 2**31, 2**63, -2**63 - 1, True, False, np.int64(1), np.int8(-1), np.array(2), 1.0, None, "1"]
+    assert [ours.contains(x) for x in values] == [theirs.contains(x) for x in values]
+    assert ours == theirs
+
+
+def test_make_env_gives_lunar_lander_the_fast_discrete_space_and_the_same_episodes():
+    import gymnasium as gym
+
+    ours, theirs = make_env("LunarLander-v3"), gym.make("LunarLander-v3")
+    assert type(ours.action_space) is IntDiscrete
+    for env in (ours, theirs):
+        env.action_space.seed(3)
+    actions = [int(ours.action_space.sample()) for _ in range(200)]
+    assert actions == [int(theirs.action_space.sample()) for _ in range(200)]
+    observations = []
+    for env in (ours, theirs):
+        obs, _ = env.reset(seed=5)
+        steps = [obs]
+        for action in actions:
+            obs, _, terminated, truncated, _ = env.step(action)
+            steps.append(obs)
+            if terminated or truncated:
+                break
+        observations.append(np.stack(steps))
+    assert np.array_equal(*observations)

@@ -701,3 +701,16 @@ def test_the_aggregate_iqm_and_its_stratified_interval_agree_with_rliable():
     taus = np.array([0.0, 0.5])
     profile, _, _ = stats.performance_profile(scores, taus, 200)
     assert profile == pytest.approx([(matrix > t).mean() for t in taus])
+
+
+def test_the_td3_floor_counts_each_product_of_a_step_once():
+    sys.path.insert(0, os.path.join(suites.ROOT, "benchmarks"))
+    import speed
+
+    products = speed.td3_step_products(obs_dim=3, act_dim=1, hidden=(5,), batch=2, policy_frequency=2)
+    assert sorted(products) == sorted([
+        (2, 3, 5, 1), (2, 5, 1, 1),  # the target actor forward
+        (2, 4, 5, 2), (2, 5, 1, 2), (2, 4, 5, 2), (2, 5, 1, 2),  # both target critics and both critics forward
+        (2, 1, 5, 2), (5, 2, 4, 2), (1, 2, 5, 2),  # both critics backward: no input gradient of their first layer
+        (2, 3, 5, .5), (2, 5, 1, .5), (2, 4, 5, .5), (2, 5, 1, .5),  # every 2nd step: the actor and one critic forward
+        (2, 5, 4, .5), (2, 1, 5, .5), (2, 1, 5, .5), (5, 2, 3, .5), (1, 2, 5, .5)])  # down to the action, the actor's backward
