@@ -8,7 +8,7 @@ over the learning loop's time (as SB3 counts its fps), peak memory is the proces
     python benchmarks/speed.py --suite continuous   # SB3 PPO vs ppo_continuous.py on LunarLanderContinuous-v3
     python benchmarks/speed.py --suite dqn     # SB3 DQN (with and without validation) vs train_teacher.py (teacher config)
     python benchmarks/speed.py --suite td3 --total-timesteps 40000   # SB3 TD3 vs train_teacher_td3.py (rl-zoo's settings)
-    python benchmarks/speed.py --suite td3_floor   # the matrix products of one TD3 step alone, fp32 and bf16: the fastest a step can be
+    python benchmarks/speed.py --suite td3_floor   # the matrix products of one TD3 gradient step, fp32 and bf16, each timed alone
     python benchmarks/speed.py --suite seeds   # seed-steps per CPU-second with 1, 5 and 10 seeds a process (--seeds)
     python benchmarks/speed.py --suite envs    # MiniGrid and MuJoCo: the env alone, PPO against SB3's, the teacher (.[minigrid,mujoco])
 """
@@ -66,7 +66,7 @@ class Args:
     suite: Literal["ppo", "methods", "continuous", "dqn", "td3", "td3_floor", "seeds", "envs"] = "ppo"
     """which comparison: ppo (SB3 PPO, ppo_baseline, ppo_prm), methods (ppo_baseline against prm, kickstart, jsrl), continuous
     (SB3 PPO, ppo_continuous on LunarLanderContinuous), dqn (SB3 DQN with and without validation, train_teacher), td3 (SB3
-    TD3, train_teacher_td3), td3_floor (the matrix products of one TD3 step alone, fp32 and bf16), seeds (ppo_baseline,
+    TD3, train_teacher_td3), td3_floor (the matrix products of one TD3 gradient step alone, fp32 and bf16), seeds (ppo_baseline,
     ppo_prm and ppo_continuous with 1, 5 and 10 seeds a process) or envs (the MiniGrid and MuJoCo tasks: the env alone, our
     PPO against SB3's, the task's teacher script; --total-timesteps is PPO's)"""
     total_timesteps: int = 200_000
@@ -187,12 +187,14 @@ def seeds_suite(args: Args, scratch: str) -> list:
     return lines, headline
 
 
-# The td3_floor suite: the matrix products a TD3 step cannot do without, each timed alone on its own shapes (torch.mm, one
-# thread), summed. A layer of in -> out on a batch of B is a forward (B, in) @ (in, out), a weight gradient (out, B) @ (B, in) and,
-# where something upstream needs it, an input gradient (B, out) @ (out, in). Each step: the target actor and both target critics
-# forward, both critics forward and backward (no gradient of their data inputs); every policy_frequency-th step the actor forward,
-# one critic forward and its input gradients down to the action, the actor's backward. Bias, activations, Adam and the env are left
-# out, so no implementation of the same step at this batch and these widths is faster than the floor.
+# The td3_floor suite: the matrix products of one TD3 gradient step, each timed alone on its own shapes (torch.mm, one thread,
+# contiguous operands, warm caches), summed. A layer of in -> out on a batch of B is a forward (B, in) @ (in, out), a weight
+# gradient (out, B) @ (B, in) and, where something upstream needs it, an input gradient (B, out) @ (out, in). Each step: the target
+# actor and both target critics forward, both critics forward and backward (no gradient of their data inputs); every
+# policy_frequency-th step the actor forward, one critic forward and its input gradients down to the action (of the first layer,
+# the action's columns only), the actor's backward. Bias, activations, Adam, the acting forward and the env are left out. It is
+# the time these products take as separate calls of this library on this CPU, not a bound on every kernel: fused or hand-written
+# ones (the twin critics' first layers as one product, say) may beat it.
 def td3_step_products(obs_dim: int, act_dim: int, hidden: tuple, batch: int, policy_frequency: int) -> list:
     """[(m, k, n, times a step)] of the products above: an (m, k) @ (k, n) product, counted per step (a fraction for the actor's)."""
     actor = list(zip((obs_dim, *hidden), (*hidden, act_dim)))
@@ -201,15 +203,15 @@ def td3_step_products(obs_dim: int, act_dim: int, hidden: tuple, batch: int, pol
     def forward(layers, times):
         return [(batch, i, o, times) for i, o in layers]
 
-    def input_grads(layers, times, first_too):
-        return [(batch, o, i, times) for k, (i, o) in enumerate(layers) if k or first_too]
+    def input_grads(layers, times, first_width=None):
+        return [(batch, o, i if k else first_width, times) for k, (i, o) in enumerate(layers) if k or first_width]
 
     def weight_grads(layers, times):
         return [(o, batch, i, times) for i, o in layers]
 
     delay = 1 / policy_frequency
-    return (forward(actor, 1) + forward(critic, 2) + forward(critic, 2) + input_grads(critic, 2, False) + weight_grads(critic, 2)
-            + forward(actor, delay) + forward(critic, delay) + input_grads(critic, delay, True) + input_grads(actor, delay, False)
+    return (forward(actor, 1) + forward(critic, 2) + forward(critic, 2) + input_grads(critic, 2) + weight_grads(critic, 2)
+            + forward(actor, delay) + forward(critic, delay) + input_grads(critic, delay, act_dim) + input_grads(actor, delay)
             + weight_grads(actor, delay))
 
 
@@ -233,26 +235,41 @@ def time_product(m: int, k: int, n: int, dtype, repeats: int) -> float:
 
 
 def td3_floor_suite(args: Args) -> tuple:
-    """The matrix products of one TD3 step alone, at train_teacher_td3.py's defaults, in fp32 and bf16: their seconds, FLOP rate
-    and the steps a second they allow."""
+    """The matrix products of one TD3 gradient step alone, at train_teacher_td3.py's defaults, in fp32 and bf16: their seconds,
+    FLOP rate, the gradient steps a second they allow, and what that allows the td3 suite's run (its first learning_starts steps
+    random, no gradient step)."""
+    import gymnasium as gym
     import torch
 
+    from train_teacher_td3 import Args as TD3Args
+
     torch.set_num_threads(1)
-    spec = dict(obs_dim=8, act_dim=2, hidden=(400, 300), batch=256, policy_frequency=2)  # LunarLanderContinuous-v3, rl-zoo's preset
+    td3 = TD3Args()
+    env = gym.make(td3.env_id)
+    spec = dict(obs_dim=env.observation_space.shape[0], act_dim=env.action_space.shape[0], hidden=tuple(td3.hidden_sizes),
+                batch=td3.batch_size, policy_frequency=td3.policy_frequency)
     products = td3_step_products(**spec)
     flops = sum(2 * m * k * n * times for m, k, n, times in products)
-    lines = [f"Suite td3_floor: the matrix products of one train_teacher_td3.py step on LunarLanderContinuous-v3 (observation 8, "
-             f"action 2, hidden {spec['hidden'][0]}-{spec['hidden'][1]}, batch {spec['batch']}, "
-             f"the actor's update every {spec['policy_frequency']} steps), each timed alone (torch.mm, one thread, median of "
-             f"{args.repeats} blocks of 50), summed: "
-             f"{len(products)} products, {flops / 1e6:.0f} MFLOP a step. No implementation of this step is faster than its "
-             "products.", "",
-             "| precision | products' ms a step | GFLOP/s | floor: steps a second |", "|---|---|---|---|"]
+    run_steps, random_steps = 40_000, td3.learning_starts  # the td3 suite's command
+    lines = [f"Suite td3_floor: the matrix products of one train_teacher_td3.py gradient step at its defaults ({td3.env_id}: "
+             f"observation {spec['obs_dim']}, action {spec['act_dim']}, hidden {'-'.join(map(str, spec['hidden']))}, batch "
+             f"{spec['batch']}, the actor's update every {spec['policy_frequency']} steps), each timed alone (torch.mm, one thread, "
+             f"median of {args.repeats} blocks of 50), summed: {sum(times for *_, times in products):g} products a step "
+             f"({len(products)} shapes), {flops / 1e6:.0f} MFLOP. Bias, activations, Adam, acting and the env are left out; fused "
+             "or hand-written kernels may beat these separate calls.", "",
+             f"The td3 suite's SPS column counts a run of {run_steps:,} steps whose first {random_steps:,} make no gradient step; "
+             "the last column is the products' floor in those terms.", "",
+             "| precision | products' ms a step | GFLOP/s | gradient steps a second | floor of the td3 suite's SPS |",
+             "|---|---|---|---|---|"]
+    if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        lines[0] += " This CPU has no bf16 matmul units: its bf16 row is emulated."
     headline = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         seconds = sum(time_product(m, k, n, dtype, args.repeats) * times for m, k, n, times in products)
-        headline[name] = dict(ms_a_step=seconds * 1e3, gflops=flops / seconds / 1e9, floor_sps=1 / seconds)
-        lines.append(f"| {name} | {seconds * 1e3:.2f} | {flops / seconds / 1e9:.0f} | {1 / seconds:.0f} |")
+        suite_sps = run_steps / ((run_steps - random_steps) * seconds)
+        headline[name] = dict(ms_a_step=seconds * 1e3, gflops=flops / seconds / 1e9, gradient_steps_a_second=1 / seconds,
+                              suite_sps_floor=suite_sps)
+        lines.append(f"| {name} | {seconds * 1e3:.2f} | {flops / seconds / 1e9:.0f} | {1 / seconds:.0f} | {suite_sps:.0f} |")
     return lines, headline
 
 

@@ -713,4 +713,4 @@ def test_the_td3_floor_counts_each_product_of_a_step_once():
         (2, 4, 5, 2), (2, 5, 1, 2), (2, 4, 5, 2), (2, 5, 1, 2),  # both target critics and both critics forward
         (2, 1, 5, 2), (5, 2, 4, 2), (1, 2, 5, 2),  # both critics backward: no input gradient of their first layer
         (2, 3, 5, .5), (2, 5, 1, .5), (2, 4, 5, .5), (2, 5, 1, .5),  # every 2nd step: the actor and one critic forward
-        (2, 5, 4, .5), (2, 1, 5, .5), (2, 1, 5, .5), (5, 2, 3, .5), (1, 2, 5, .5)])  # down to the action, the actor's backward
+        (2, 5, 1, .5), (2, 1, 5, .5), (2, 1, 5, .5), (5, 2, 3, .5), (1, 2, 5, .5)])  # down to the action (its 1 column), the actor's
