@@ -122,7 +122,8 @@ def main(args: Args):
 
     torch.set_num_threads(args.threads)
     made_by = provenance()
-    env = make_env(args.env_id)  # before the run folder: an env whose package is missing is refused in one line, leaving nothing
+    # Gymnasium's own env, as SB3 would make it; before the run folder: a missing package is refused in one line, leaving nothing
+    env = make_env(args.env_id, int_discrete=False)
     run_dir = new_run_dir(args.runs_dir, args.run_name, f"{args.env_id}__sb3_{args.algo}__{args.seed}__{int(time.time())}")
     evaluator = None  # made before SB3 seeds its RNGs (as it makes its model); no TensorBoard: eval.csv and the summary hold it
     if args.algo == "ppo":
@@ -135,8 +136,8 @@ def main(args: Args):
     if args.validation:
         from stable_baselines3.common.callbacks import EvalCallback
 
-        callback = EvalCallback(Monitor(make_env(args.env_id)), n_eval_episodes=ours.eval_episodes, eval_freq=ours.eval_interval,
-                                deterministic=True, verbose=0)
+        callback = EvalCallback(Monitor(make_env(args.env_id, int_discrete=False)), n_eval_episodes=ours.eval_episodes,
+                                eval_freq=ours.eval_interval, deterministic=True, verbose=0)
     start = time.time()
     model.learn(total_timesteps=total, callback=callback)
     seconds = time.time() - start

@@ -135,17 +135,17 @@ class IntDiscrete(gym.spaces.Discrete):
         return super().contains(x)
 
 
-def make_env(env_id: str, **kwargs) -> gym.Env:
+def make_env(env_id: str, int_discrete: bool = True, **kwargs) -> gym.Env:
     """gym.make, with a one-line UserError for an env whose package is not installed: MuJoCo's (this project's extra), MiniGrid's
-    (make_flat_minigrid), or another (Box2D's, say: gym's own message, first line). A Discrete action space becomes an
-    IntDiscrete (the same space, its int check fast)."""
+    (make_flat_minigrid), or another (Box2D's, say: gym's own message, first line). With int_discrete a Discrete action space
+    becomes an IntDiscrete (the same space, its int check fast); a peer's library gets Gymnasium's own with int_discrete=False."""
     try:
         env = gym.make(env_id, **kwargs)
     except gym.error.DependencyNotInstalled as e:
         if str(gym.spec(env_id).entry_point).startswith("gymnasium.envs.mujoco"):
             raise UserError(f"{env_id} needs MuJoCo: pip install -e .[{MUJOCO_EXTRA}]") from None
         raise UserError(f"{env_id}: {str(e).strip().splitlines()[0]}") from None
-    if type(env.unwrapped.action_space) is gym.spaces.Discrete:
+    if int_discrete and type(env.unwrapped.action_space) is gym.spaces.Discrete:
         env.unwrapped.action_space = IntDiscrete(env.unwrapped.action_space)
     return env
 

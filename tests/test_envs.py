@@ -138,6 +138,7 @@ def test_make_env_gives_lunar_lander_the_fast_discrete_space_and_the_same_episod
 
     ours, theirs = make_env("LunarLander-v3"), gym.make("LunarLander-v3")
     assert type(ours.action_space) is IntDiscrete
+    assert type(make_env("LunarLander-v3", int_discrete=False).action_space) is gym.spaces.Discrete  # a peer library's
     for env in (ours, theirs):
         env.action_space.seed(3)
     actions = [int(ours.action_space.sample()) for _ in range(200)]
