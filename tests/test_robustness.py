@@ -54,6 +54,7 @@ def one_line_error(result) -> bool:
     (["reproduce.py", "--seeds", "1", "1"], "--seeds must be distinct"),
     (["benchmarks/speed.py", "--repeats", "0"], "--repeats must be > 0"),
     (["benchmarks/profile_shares.py", "--profiles", "no_such_profile.txt"], "no_such_profile.txt does not exist"),
+    (["benchmarks/profile_td3.py", "--gradient-steps", "0"], "--gradient-steps must be > 0"),
 ])
 def test_every_bad_flag_is_refused_in_one_line_and_nothing_is_written(tmp_path, argv, message, capsys):
     import importlib
