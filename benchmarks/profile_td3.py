@@ -1,6 +1,6 @@
-"""torch.profiler over a short train_teacher_td3.py run: each op's own CPU time, most first, to stdout. The learning steps
-that follow its random ones are what it is for (the 10,000 random steps cost little op time). The profile committed under
-results/speed_profiles/ was made as
+"""torch.profiler over a short train_teacher_td3.py run: each op's own CPU time, most first, to stdout after the run's own
+progress lines. The learning steps that follow its random ones are what it is for (the 10,000 random steps cost little op
+time). The profile committed under results/speed_profiles/ was made as
 
     python benchmarks/profile_td3.py --precision bf16 > results/speed_profiles/td3_bf16_ops.txt
 """
