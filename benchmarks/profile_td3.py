@@ -32,13 +32,14 @@ def main(args: Args):
 
     import train_teacher_td3
 
+    random_steps = train_teacher_td3.Args().learning_starts
     with tempfile.TemporaryDirectory() as scratch:
-        run = parse_args(train_teacher_td3.Args, ["--total-timesteps", str(10_000 + args.gradient_steps), "--test-episodes", "1",
+        run = parse_args(train_teacher_td3.Args, ["--total-timesteps", str(random_steps + args.gradient_steps), "--test-episodes", "1",
                                                   "--precision", args.precision, "--runs-dir", scratch, "--threads", "1"])
         torch.set_num_threads(1)
         with profile(activities=[ProfilerActivity.CPU]) as profiled:
             train_teacher_td3.main(run)
-    print(f"train_teacher_td3.py --precision {args.precision}, {args.gradient_steps:,} gradient steps after 10,000 random ones")
+    print(f"train_teacher_td3.py --precision {args.precision}, {args.gradient_steps:,} gradient steps after {random_steps:,} random ones")
     print(profiled.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.rows))
 
 

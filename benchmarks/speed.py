@@ -245,9 +245,9 @@ def td3_floor_suite(args: Args) -> tuple:
 
     torch.set_num_threads(1)
     td3 = TD3Args()
-    env = gym.make(td3.env_id)
-    spec = dict(obs_dim=env.observation_space.shape[0], act_dim=env.action_space.shape[0], hidden=tuple(td3.hidden_sizes),
-                batch=td3.batch_size, policy_frequency=td3.policy_frequency)
+    with gym.make(td3.env_id) as env:
+        spec = dict(obs_dim=env.observation_space.shape[0], act_dim=env.action_space.shape[0], hidden=tuple(td3.hidden_sizes),
+                    batch=td3.batch_size, policy_frequency=td3.policy_frequency)
     products = td3_step_products(**spec)
     flops = sum(2 * m * k * n * times for m, k, n, times in products)
     run_steps, random_steps = 40_000, td3.learning_starts  # the td3 suite's command
